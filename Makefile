@@ -1,0 +1,31 @@
+# speedmpc: every target creates or reuses the virtual environment .venv inside the repo.
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test validate bench clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+## demo: the main job (until the controllers land: the open-loop validation)
+demo: $(STAMP)
+	$(VENV)/bin/speedmpc validate
+
+## test: the default test suite (slow studies and benchmarks excluded)
+test: $(STAMP)
+	$(PY) -m pytest -q
+
+validate: $(STAMP)
+	$(VENV)/bin/speedmpc validate
+
+## bench: benchmarks against peers, measured in one run
+bench: $(STAMP)
+	$(PY) -m benchmarks.plant_vs_scipy
+
+clean:
+	rm -rf $(VENV) build *.egg-info .pytest_cache

@@ -1,0 +1,1 @@
+"""Controllers, closed-loop simulation, studies, reports and the ``speedmpc`` command line."""

@@ -1,0 +1,1 @@
+"""Scenario files (TOML) and their loader; the plant-side open-loop runs live in ``models``."""
