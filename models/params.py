@@ -1,0 +1,202 @@
+"""Vehicle parameters: frozen, SI-unit dataclasses grouped by physical concept.
+
+These objects are built by :func:`models.vehicle_file.load_vehicle` from a vehicle file,
+which validates every field and the cross-field rules
+(:func:`models.vehicle_file.consistency_problem`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+
+
+@dataclass(frozen=True)
+class Provenance:
+    """Where one file parameter comes from.
+
+    Attributes
+    ----------
+    source : str
+        Citation or reasoning for the value.
+    basis : str
+        One of ``thesis``, ``datasheet``, ``physical`` (replaces an implausible thesis
+        value), ``assumed``, ``reconstructed``, ``calibrated``, ``derived``.
+    thesis_value : object or None
+        The thesis's value where this one replaces it.
+    allowed_range : tuple of float or None
+        Documented physical range, in file units; calibrated values must lie inside.
+    """
+
+    source: str
+    basis: str
+    thesis_value: object = None
+    allowed_range: tuple[float, float] | None = None
+
+
+@dataclass(frozen=True)
+class Body:
+    """Mass and road-load coefficients of the vehicle body."""
+
+    mass: float
+    """Vehicle mass without payload [kg]."""
+    frontal_area: float
+    """Frontal area A [m²]."""
+    drag_coefficient: float
+    """Aerodynamic drag coefficient C_d [-]."""
+    rolling_coefficient: float
+    """Rolling-resistance coefficient C_r [-]."""
+    wheelbase: float
+    """Axle-to-axle distance [m], for load transfer."""
+    cg_height: float
+    """Height of the centre of gravity [m], for load transfer."""
+
+
+@dataclass(frozen=True)
+class Tyres:
+    """Tyre-road contact and wheel inertia."""
+
+    radius: float
+    """Static loaded radius r [m]."""
+    friction_coefficient: float
+    """Peak tyre-road friction μ [-]: a traction limit, not a resistance."""
+    wheel_inertia: float
+    """Sum of the inertias of all wheels [kg·m²]."""
+    driven_axle: str
+    """``all``, ``rear`` or ``front``."""
+    driven_load_fraction: float
+    """Static share of the weight on the driven wheels [-] (1 for all-wheel drive)."""
+
+
+@dataclass(frozen=True)
+class Driveline:
+    """Gearbox, final drive and their losses."""
+
+    gear_ratios: tuple[float, ...]
+    """Gearbox ratios i_g, first gear first, strictly decreasing [-]."""
+    final_drive: float
+    """Final-drive ratio i_f [-]."""
+    efficiency: float
+    """Driveline efficiency η in (0, 1] [-]."""
+    engine_inertia: float
+    """Engine (flywheel) inertia [kg·m²]."""
+
+
+@dataclass(frozen=True)
+class Engine:
+    """Full-load torque curve, friction and torque build-up of the engine."""
+
+    curve_speeds: tuple[float, ...]
+    """Dyno-point engine speeds [rad/s], strictly increasing, last one the cut-off."""
+    curve_torques: tuple[float, ...]
+    """Full-load torque at ``curve_speeds`` [N·m], non-negative, 0 at the cut-off."""
+    reconstructed_from_speed: float
+    """Points at or above this speed [rad/s] are reconstructed, not measured."""
+    max_fit_deviation: float
+    """Largest allowed deviation of the smoothed curve from the points [N·m]."""
+    idle_speed: float
+    """Idle speed [rad/s]: the engine never runs slower."""
+    cutoff_speed: float
+    """Cut-off (rev-limiter) speed [rad/s]: no torque above it."""
+    friction_torque_idle: float
+    """Engine drag torque at closed throttle, at idle [N·m]."""
+    friction_torque_cutoff: float
+    """Engine drag torque at closed throttle, at the cut-off speed [N·m]."""
+    torque_time_constant: float
+    """First-order time constant of the torque build-up (turbo lag) [s]."""
+
+
+@dataclass(frozen=True)
+class Launch:
+    """How the vehicle starts from standstill (engine speed floored at idle)."""
+
+    device: str
+    """``torque_converter`` or ``clutch``."""
+    launch_speed: float
+    """Engine speed held while the launch device slips, at full throttle [rad/s]."""
+    speed_ratio: tuple[float, ...] = ()
+    """Torque-converter speed ratios (turbine/pump) [-] (torque converter only)."""
+    torque_ratio: tuple[float, ...] = ()
+    """Torque-converter torque ratios at ``speed_ratio`` [-] (torque converter only)."""
+    start_gear: int = 1
+    """Gear engaged at standstill (1-based)."""
+
+
+@dataclass(frozen=True)
+class Shifting:
+    """Throttle-dependent shift schedule with hysteresis, and the shift process."""
+
+    upshift_speed: tuple[float, float]
+    """Engine speed that triggers an upshift at 0 and at full throttle [rad/s]."""
+    downshift_speed: tuple[float, float]
+    """Engine speed that triggers a downshift at 0 and at full throttle [rad/s]."""
+    shift_duration: float
+    """Time during which traction is reduced at a shift [s]."""
+    shift_torque_factor: float
+    """Share of the engine torque demand kept during a shift [-] (0: interruption)."""
+    min_time_in_gear: float
+    """Shortest time between two shifts [s]."""
+
+
+@dataclass(frozen=True)
+class Brakes:
+    """Service brakes."""
+
+    max_force: float
+    """Brake force at full pedal [N], before the tyre-friction limit."""
+
+
+@dataclass(frozen=True)
+class Fuel:
+    """Willans-type fuel model: fuel power = indicated power / indicated efficiency."""
+
+    lower_heating_value: float
+    """Lower heating value of the fuel [J/kg]."""
+    density: float
+    """Fuel density [kg/m³]."""
+    indicated_efficiency: float
+    """Indicated efficiency of the engine [-]."""
+    idle_fuel_rate: float
+    """Fuel mass flow at idle [kg/s] (always burnt; overrun fuel cut is not modelled)."""
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """All parameters of one vehicle, SI units, with the provenance of each file field."""
+
+    name: str
+    description: str
+    body: Body
+    tyres: Tyres
+    driveline: Driveline
+    engine: Engine
+    launch: Launch
+    shifting: Shifting
+    brakes: Brakes
+    fuel: Fuel
+    source_file: str = ""
+    calibrated_to: tuple[str, ...] = ()
+    """Validation figures that calibrated parameters were fitted to (all other rows are checks)."""
+    calibration_command: str = ""
+    """The command that reproduces the calibration."""
+    provenance: Mapping[str, Provenance] = field(default_factory=dict, compare=False, repr=False)
+
+    @property
+    def n_gears(self) -> int:
+        """Number of forward gears."""
+        return len(self.driveline.gear_ratios)
+
+    def with_changes(self, **sections) -> VehicleParams:
+        """Return a copy with whole sections or fields of sections replaced.
+
+        Parameters
+        ----------
+        **sections
+            ``section=dict(field=value, ...)`` or ``section=<dataclass>``,
+            e.g. ``with_changes(body={"rolling_coefficient": 0.012})``.
+        """
+        updates = {}
+        for name, change in sections.items():
+            current = getattr(self, name)
+            updates[name] = replace(current, **change) if isinstance(change, Mapping) else change
+        return replace(self, **updates)
