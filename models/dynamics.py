@@ -1,0 +1,264 @@
+"""The longitudinal vehicle model, written once in CasADi (SPEC §3).
+
+State ``x = [s, v, load]``: position [m], speed [m/s] and the engine load fraction that
+the throttle demand builds up through a first-order lag (turbo lag).
+Inputs ``u = [throttle, brake]``, both in [0, 1].
+Disturbances ``d = [grade, headwind, payload]``: road grade angle θ [rad], headwind
+speed [m/s] (positive against the vehicle) and payload mass [kg].
+
+Forces, per driven vehicle (SI units):
+
+* engine speed ``ω_e = smax(ω_in, ω_launch(throttle))`` where ``ω_in = i_g i_f v / r``
+  (``smax``/``smin`` are softplus-smoothed max/min, exact to rounding away from the corner):
+  floored at idle, held at the launch speed while the launch device slips (torque
+  converter with the thesis's torque-ratio table for the car, clutch for the truck);
+* engine torque ``T_e = load · T_max(ω_e) − (1 − load) · c · T_fric(ω_e)`` with the
+  smoothed full-load curve ``T_max`` (0 above cut-off) and closed-throttle drag
+  ``T_fric`` acting only through a coupled driveline (``c = ∂ω_e/∂ω_in``);
+* traction ``F_t = smin(σ η i_g i_f TR T_e / r, μ N_driven)``; ``σ`` is the shift torque
+  factor, ``TR`` the converter torque ratio; ``N_driven`` includes load transfer;
+* aero ``F_a = ½ ρ C_d A (v + v_w)|v + v_w|``; rolling ``F_r = C_r m g cos θ · tanh(v/v₀)``;
+  grade ``F_g = m g sin θ``; brake ``F_b = smin(brake · F_b,max, μ m g cos θ) · tanh(v/v₀)``;
+  the converter's lock-up clutch makes ``TR = 1`` once the driveline is coupled;
+* ``m_eff dv/dt = F_t − F_a − F_r − F_g − F_b`` with ``m_eff = m + J_w/r² + c J_e (i_g i_f / r)²``,
+  ``ds/dt = v``, ``dload/dt = (σ · throttle − load)/τ``; a vehicle at rest does not roll back.
+
+Corrections to the thesis (SPEC §3), applied here:
+
+1. Thesis Eq. 20 multiplies traction by the number of driven wheels; engine torque is
+   split among the driven wheels, not multiplied, so the factor is dropped.
+2. Thesis Eq. 16 adds a "friction force" ``μ m g sin θ`` that double-counts the grade;
+   μ only limits traction (and braking) here.
+3. The thesis clamps vehicle acceleration to SUMO's comfort limits; those are controller
+   settings, not physics, and do not appear in the plant.
+4. The thesis drives the truck from standstill in one fixed gear (0.78); the truck here
+   has the real 12-speed I-Shift, 0.79 being its top gear.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from models.constants import AIR_DENSITY, GRAVITY
+from models.gears import smooth_gear
+from models.params import VehicleParams
+from models.smooth_curve import SmoothCurve, fit_smooth_curve
+
+STATE_NAMES = ("s", "v", "load")
+INPUT_NAMES = ("throttle", "brake")
+DISTURBANCE_NAMES = ("grade", "headwind", "payload")
+OUTPUT_NAMES = (
+    "gear",
+    "engine_speed",
+    "engine_torque",
+    "traction_force",
+    "traction_limit",
+    "aero_force",
+    "rolling_force",
+    "grade_force",
+    "brake_force",
+    "wheel_power",
+    "fuel_rate",
+    "acceleration",
+    "effective_mass",
+)
+STANDSTILL_SPEED = 0.05
+"""Speed scale [m/s] over which rolling resistance and brake force fade in at standstill."""
+TC_FIT_DEVIATION = 0.01
+"""Largest deviation of the smoothed torque-converter curve from its table [-]."""
+
+
+def softplus(z):
+    """``log(1 + exp(z))``, written so that it neither overflows nor loses precision."""
+    return ca.fmax(z, 0.0) + ca.log1p(ca.exp(-ca.fabs(z)))
+
+
+def smooth_max(a, b, width):
+    """C∞ maximum: exceeds ``max(a, b)`` by at most ``width · ln 2``, exponentially less away from ``a = b``."""
+    return b + width * softplus((a - b) / width)
+
+
+def smooth_min(a, b, width):
+    """C∞ minimum: below ``min(a, b)`` by at most ``width · ln 2``, exponentially less away from ``a = b``."""
+    return a - width * softplus((a - b) / width)
+
+
+def smooth_step(z):
+    """Logistic step ``1 / (1 + exp(-z))``: the derivative of ``softplus``."""
+    return 0.5 * (1.0 + ca.tanh(0.5 * z))
+
+
+@dataclass(frozen=True)
+class VehicleModel:
+    """A vehicle's symbolic model: named CasADi functions and the curves behind them.
+
+    Attributes
+    ----------
+    params : VehicleParams
+    torque_curve : SmoothCurve
+        Smoothed full-load torque [N·m] over engine speed [rad/s].
+    converter_curve : SmoothCurve or None
+        Smoothed torque ratio over speed ratio, for a torque-converter launch.
+    ode : casadi.Function
+        ``(x, u, d, gear_ratio, shift_factor) -> xdot``: the plant with a discrete gear.
+    outputs : casadi.Function
+        ``(x, u, d, gear_ratio, shift_factor, gear_number) -> OUTPUT_NAMES``.
+    ode_smooth : casadi.Function
+        ``(x, u, d) -> xdot`` with the smooth symbolic gear logic (for optimisation).
+    outputs_smooth : casadi.Function
+        ``(x, u, d) -> OUTPUT_NAMES`` with the smooth gear logic (``gear`` fractional).
+    """
+
+    params: VehicleParams
+    torque_curve: SmoothCurve
+    converter_curve: SmoothCurve | None
+    ode: ca.Function
+    outputs: ca.Function
+    ode_smooth: ca.Function
+    outputs_smooth: ca.Function
+    state_names: tuple[str, ...] = STATE_NAMES
+    input_names: tuple[str, ...] = INPUT_NAMES
+    disturbance_names: tuple[str, ...] = DISTURBANCE_NAMES
+    output_names: tuple[str, ...] = OUTPUT_NAMES
+
+    def full_load_torque(self, engine_speed):
+        """Numerical full-load torque [N·m] at engine speeds [rad/s] (0 above cut-off)."""
+        w = np.asarray(engine_speed, dtype=float)
+        return np.where(w < self.params.engine.cutoff_speed, self.torque_curve(w), 0.0)
+
+
+def fit_torque_curve(params: VehicleParams) -> SmoothCurve:
+    """Smoothed full-load curve, pinned to 0 N·m at the cut-off speed."""
+    e = params.engine
+    return fit_smooth_curve(e.curve_speeds, e.curve_torques, e.max_fit_deviation, pinned=(len(e.curve_speeds) - 1,))
+
+
+def _forces(p: VehicleParams, torque: SmoothCurve, converter: SmoothCurve | None, x, u, d, ratio, shift_factor):
+    """All model quantities as CasADi expressions; returns ``(xdot, outputs_dict)``."""
+    body, tyres, dl, eng, lau = p.body, p.tyres, p.driveline, p.engine, p.launch
+    v, load = x[1], x[2]
+    throttle, brake = u[0], u[1]
+    grade, headwind, payload = d[0], d[1], d[2]
+    mass = body.mass + payload
+    r = tyres.radius
+    overall = ratio * dl.final_drive
+
+    input_speed = v * overall / r
+    launch_speed = eng.idle_speed + throttle * (lau.launch_speed - eng.idle_speed)
+    slip_width = 0.05 * eng.idle_speed
+    engine_speed = smooth_max(input_speed, launch_speed, slip_width)
+    coupled = smooth_step((input_speed - launch_speed) / slip_width)
+
+    full_load = ca.if_else(engine_speed < eng.cutoff_speed, torque.symbolic(engine_speed), 0.0)
+    friction = eng.friction_torque_idle + (eng.friction_torque_cutoff - eng.friction_torque_idle) * (
+        engine_speed - eng.idle_speed
+    ) / (eng.cutoff_speed - eng.idle_speed)
+    engine_torque = load * full_load - (1.0 - load) * coupled * friction
+    if converter is not None:
+        # The lock-up clutch closes once the converter stops slipping: ratio 1 when coupled.
+        torque_ratio = coupled + (1.0 - coupled) * converter.symbolic(input_speed / engine_speed)
+    else:
+        torque_ratio = 1.0
+    drive_force = shift_factor * dl.efficiency * overall * torque_ratio * engine_torque / r
+
+    normal = mass * GRAVITY * ca.cos(grade)
+    air_speed = v + headwind
+    aero = 0.5 * AIR_DENSITY * body.drag_coefficient * body.frontal_area * air_speed * ca.sqrt(air_speed**2 + 1e-4)
+    fade = ca.tanh(v / STANDSTILL_SPEED)
+    rolling = body.rolling_coefficient * normal * fade
+    grade_force = mass * GRAVITY * ca.sin(grade)
+    transfer = {"all": 0.0, "rear": body.cg_height / body.wheelbase, "front": -body.cg_height / body.wheelbase}[
+        tyres.driven_axle
+    ]
+    mu = tyres.friction_coefficient
+    # Driven-axle load with the load transfer of the acceleration that the limit itself gives.
+    static_driven = tyres.driven_load_fraction * normal
+    limit = ca.fmax(mu * (static_driven - transfer * (aero + rolling + grade_force)) / (1.0 - mu * transfer), 0.0)
+    force_width = 0.01 * mu * body.mass * GRAVITY
+    traction = smooth_min(drive_force, limit, force_width)
+    brake_force = smooth_min(brake * p.brakes.max_force, mu * normal, force_width) * fade
+
+    effective_mass = mass + tyres.wheel_inertia / r**2 + coupled * dl.engine_inertia * (overall / r) ** 2
+    net = traction - aero - rolling - grade_force - brake_force
+    accel = net / effective_mass
+    accel = ca.if_else(ca.logic_and(v <= 0, accel < 0), 0.0, accel)
+    load_rate = (shift_factor * throttle - load) / eng.torque_time_constant
+    xdot = ca.vertcat(v, accel, load_rate)
+
+    fuel_power = load * (full_load + friction) * engine_speed / p.fuel.indicated_efficiency
+    outputs = {
+        "engine_speed": engine_speed,
+        "engine_torque": engine_torque,
+        "traction_force": traction,
+        "traction_limit": limit,
+        "aero_force": aero,
+        "rolling_force": rolling,
+        "grade_force": grade_force,
+        "brake_force": brake_force,
+        "wheel_power": traction * v,
+        "fuel_rate": fuel_power / p.fuel.lower_heating_value + p.fuel.idle_fuel_rate,
+        "acceleration": accel,
+        "effective_mass": effective_mass,
+    }
+    return xdot, outputs
+
+
+def build_vehicle(params: VehicleParams) -> VehicleModel:
+    """Build the CasADi model of a vehicle and check it at a test point.
+
+    Parameters
+    ----------
+    params : VehicleParams
+
+    Returns
+    -------
+    VehicleModel
+    """
+    torque = fit_torque_curve(params)
+    converter = None
+    if params.launch.device == "torque_converter":
+        converter = fit_smooth_curve(params.launch.speed_ratio, params.launch.torque_ratio, TC_FIT_DEVIATION)
+
+    x = ca.SX.sym("x", len(STATE_NAMES))
+    u = ca.SX.sym("u", len(INPUT_NAMES))
+    d = ca.SX.sym("d", len(DISTURBANCE_NAMES))
+    ratio = ca.SX.sym("gear_ratio")
+    shift = ca.SX.sym("shift_factor")
+    gear = ca.SX.sym("gear")
+
+    xdot, out = _forces(params, torque, converter, x, u, d, ratio, shift)
+    ode = ca.Function("ode", [x, u, d, ratio, shift], [xdot], ["x", "u", "d", "gear_ratio", "shift_factor"], ["xdot"])
+    outputs = ca.Function(
+        "outputs",
+        [x, u, d, ratio, shift, gear],
+        [gear] + [out[k] for k in OUTPUT_NAMES[1:]],
+        ["x", "u", "d", "gear_ratio", "shift_factor", "gear_number"],
+        list(OUTPUT_NAMES),
+    )
+    smooth_ratio, smooth_gear_number = smooth_gear(params, x[1], u[0])
+    xdot_s, out_s = _forces(params, torque, converter, x, u, d, smooth_ratio, 1.0)
+    ode_smooth = ca.Function("ode_smooth", [x, u, d], [xdot_s], ["x", "u", "d"], ["xdot"])
+    outputs_smooth = ca.Function(
+        "outputs_smooth",
+        [x, u, d],
+        [smooth_gear_number] + [out_s[k] for k in OUTPUT_NAMES[1:]],
+        ["x", "u", "d"],
+        list(OUTPUT_NAMES),
+    )
+    model = VehicleModel(params, torque, converter, ode, outputs, ode_smooth, outputs_smooth)
+    _check_test_point(model)
+    return model
+
+
+def _check_test_point(model: VehicleModel) -> None:
+    """Evaluate the model once at 20 m/s, half throttle, and insist on finite numbers."""
+    p = model.params
+    x0 = [0.0, 20.0, 0.5]
+    u0 = [0.5, 0.0]
+    d0 = [0.0, 0.0, 0.0]
+    values = [model.ode(x0, u0, d0, p.driveline.gear_ratios[-1], 1.0), model.ode_smooth(x0, u0, d0)]
+    if not all(np.all(np.isfinite(np.array(v))) for v in values):
+        raise ValueError(f"build_vehicle: model of '{p.name}' gives non-finite values at a test point")

@@ -1,0 +1,153 @@
+"""Gear logic: one throttle-dependent shift schedule with hysteresis, in two forms.
+
+The schedule gives, at throttle ``u`` in [0, 1], an upshift engine speed
+``up(u) = up0 + u (up1 - up0)`` and a downshift engine speed ``down(u)`` likewise.
+Because the file loader checks ``down(u) < up(u) * min(i_{k+1}/i_k)``, an upshift never
+lands below the downshift threshold of the new gear, so shifts cannot chatter.
+
+* :class:`Gearbox` is the *discrete* gear state of the simulated plant: it shifts between
+  integration steps, one gear at a time, keeps a minimum time in gear, and reduces the
+  transmitted torque for the shift duration. A fixed-gear mode never shifts.
+* :func:`smooth_gear` is the *smooth symbolic* form for optimisation: the gear ratio as a
+  sum of tanh steps centred in each hysteresis band. Away from the bands it equals the
+  discrete ratio (to 7e-4 of a ratio step at the band edges, far less beyond).
+
+Gears below ``launch.start_gear`` are never selected: the vehicle starts and stops in it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from models.params import VehicleParams
+
+BAND_SHARPNESS = 8.0
+"""Hysteresis band width / tanh width of the smooth gear logic."""
+
+
+def shift_speeds(params: VehicleParams, throttle):
+    """Upshift and downshift engine speeds [rad/s] at a throttle (numbers or CasADi)."""
+    s = params.shifting
+    up = s.upshift_speed[0] + throttle * (s.upshift_speed[1] - s.upshift_speed[0])
+    down = s.downshift_speed[0] + throttle * (s.downshift_speed[1] - s.downshift_speed[0])
+    return up, down
+
+
+def gearbox_input_speed(params: VehicleParams, speed, gear: int):
+    """Speed of the gearbox input shaft [rad/s] in a gear (1-based) at a road speed [m/s]."""
+    d = params.driveline
+    return speed * d.gear_ratios[gear - 1] * d.final_drive / params.tyres.radius
+
+
+def band_speeds(params: VehicleParams, throttle):
+    """Road speeds [m/s] that bound each shift band ``k -> k+1``.
+
+    Returns
+    -------
+    list of (float, float)
+        ``(v_down, v_up)`` for each pair of gears from ``start_gear``: above ``v_up`` gear
+        ``k`` upshifts, below ``v_down`` gear ``k+1`` downshifts.
+    """
+    d = params.driveline
+    up, down = shift_speeds(params, throttle)
+    r, i_f = params.tyres.radius, d.final_drive
+    bands = []
+    for k in range(params.launch.start_gear, params.n_gears):
+        v_up = up * r / (d.gear_ratios[k - 1] * i_f)
+        v_down = down * r / (d.gear_ratios[k] * i_f)
+        bands.append((v_down, v_up))
+    return bands
+
+
+def smooth_gear(params: VehicleParams, speed, throttle):
+    """Smooth gear ratio and (fractional) gear number at a road speed and throttle.
+
+    Parameters
+    ----------
+    params : VehicleParams
+    speed, throttle : casadi.SX or float
+
+    Returns
+    -------
+    ratio, gear
+        The blended gearbox ratio and the blended 1-based gear number.
+    """
+    ratios = params.driveline.gear_ratios
+    k0 = params.launch.start_gear
+    ratio = ratios[k0 - 1]
+    gear = float(k0)
+    for j, (v_down, v_up) in enumerate(band_speeds(params, throttle)):
+        k = k0 + j
+        centre = 0.5 * (v_down + v_up)
+        width = (v_up - v_down) / BAND_SHARPNESS
+        step = 0.5 * (1.0 + ca.tanh((speed - centre) / width))
+        ratio = ratio + (ratios[k] - ratios[k - 1]) * step
+        gear = gear + step
+    return ratio, gear
+
+
+def schedule_gear(params: VehicleParams, speed: float, throttle: float) -> int:
+    """The gear the schedule holds in steady driving at a speed: the band-centre choice."""
+    gear = params.launch.start_gear
+    for v_down, v_up in band_speeds(params, throttle):
+        if speed > 0.5 * (v_down + v_up):
+            gear += 1
+    return gear
+
+
+@dataclass
+class Gearbox:
+    """Discrete gear state of the simulated plant (mutable, one per simulation).
+
+    Parameters
+    ----------
+    params : VehicleParams
+    gear : int
+        Initial gear (1-based).
+    fixed : bool
+        Never shift (fixed-gear mode).
+    """
+
+    params: VehicleParams
+    gear: int
+    fixed: bool = False
+    time_in_gear: float = np.inf
+    shift_remaining: float = 0.0
+
+    def __post_init__(self):
+        n = self.params.n_gears
+        if not 1 <= self.gear <= n:
+            raise ValueError(f"Gearbox: gear = {self.gear}: must be an integer in 1..{n}")
+
+    @property
+    def ratio(self) -> float:
+        """Ratio of the engaged gear."""
+        return self.params.driveline.gear_ratios[self.gear - 1]
+
+    @property
+    def shift_factor(self) -> float:
+        """Share of the drive torque transmitted now (reduced while a shift is under way)."""
+        return self.params.shifting.shift_torque_factor if self.shift_remaining > 0 else 1.0
+
+    def update(self, speed: float, throttle: float, dt: float) -> None:
+        """Advance the shift logic by one step of ``dt`` seconds at a road speed and throttle."""
+        self.time_in_gear += dt
+        self.shift_remaining = max(0.0, self.shift_remaining - dt)
+        if self.fixed or self.shift_remaining > 0:
+            return
+        if self.time_in_gear < self.params.shifting.min_time_in_gear:
+            return
+        up, down = shift_speeds(self.params, throttle)
+        engine = gearbox_input_speed(self.params, speed, self.gear)
+        if engine > up and self.gear < self.params.n_gears:
+            self._shift(+1)
+        elif engine < down and self.gear > self.params.launch.start_gear:
+            self._shift(-1)
+
+    def _shift(self, direction: int) -> None:
+        self.gear += direction
+        self.time_in_gear = 0.0
+        self.shift_remaining = self.params.shifting.shift_duration
