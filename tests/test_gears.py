@@ -1,0 +1,106 @@
+"""Gear logic: the discrete schedule with hysteresis, no chattering, and the smooth form."""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from models.gears import Gearbox, band_speeds, gearbox_input_speed, schedule_gear, shift_speeds, smooth_gear
+
+
+def _sweep(params, speeds, throttle, gear, dt=0.1):
+    box = Gearbox(params, gear)
+    gears = []
+    for v in speeds:
+        box.update(v, throttle, dt)
+        gears.append(box.gear)
+    return np.array(gears)
+
+
+@pytest.mark.parametrize("name", ["car", "truck"])
+@pytest.mark.parametrize("throttle", [0.0, 0.5, 1.0])
+def test_shifts_follow_the_schedule_with_hysteresis(name, throttle, request):
+    params = request.getfixturevalue(name).params
+    up, down = shift_speeds(params, throttle)
+    top = (
+        params.engine.cutoff_speed
+        * params.tyres.radius
+        / (params.driveline.gear_ratios[-1] * params.driveline.final_drive)
+    )
+    rising = np.linspace(0.1, top, 20000)
+    gears_up = _sweep(params, rising, throttle, params.launch.start_gear, dt=10.0)
+    for k in np.nonzero(np.diff(gears_up) > 0)[0] + 1:
+        # the upshift happens at the first sample whose engine speed in the old gear exceeds up(throttle)
+        assert gearbox_input_speed(params, rising[k], gears_up[k - 1]) > up
+        assert gearbox_input_speed(params, rising[k - 1], gears_up[k - 1]) <= up
+    assert gears_up[-1] == params.n_gears
+    falling = rising[::-1]
+    gears_down = _sweep(params, falling, throttle, params.n_gears, dt=10.0)
+    for k in np.nonzero(np.diff(gears_down) < 0)[0] + 1:
+        assert gearbox_input_speed(params, falling[k], gears_down[k - 1]) < down
+        assert gearbox_input_speed(params, falling[k - 1], gears_down[k - 1]) >= down
+    assert gears_down[-1] == params.launch.start_gear
+    # hysteresis: inside each band the gear depends on the direction of travel
+    for v_down, v_up in band_speeds(params, throttle):
+        inside = (rising > v_down + 1e-6) & (rising < v_up - 1e-6)
+        assert np.all(gears_up[inside] < gears_down[::-1][inside])
+
+
+@pytest.mark.parametrize("name", ["car", "truck"])
+def test_no_chattering_around_a_shift_point(name, request):
+    params = request.getfixturevalue(name).params
+    v_down, v_up = band_speeds(params, 0.5)[0]
+    wiggle = v_up * (1.0 - 0.005 * np.cos(np.linspace(0, 40 * np.pi, 4000)))
+    gears = _sweep(params, wiggle, 0.5, params.launch.start_gear, dt=0.05)
+    assert np.count_nonzero(np.diff(gears)) == 1
+
+
+def test_min_time_in_gear_and_shift_interruption(truck):
+    params = truck.params
+    box = Gearbox(params, 3)
+    v_fast = band_speeds(params, 1.0)[-1][1] * 1.5  # above every upshift point
+    shifts, factors = [], []
+    dt = 0.01
+    for _ in range(1000):
+        before = box.gear
+        box.update(v_fast, 1.0, dt)
+        factors.append(box.shift_factor)
+        if box.gear != before:
+            shifts.append(box.time_in_gear)
+    steps_between = np.diff(np.nonzero(np.diff([0.0] + factors) < 0)[0])
+    assert len(shifts) >= 3
+    assert np.all(steps_between * dt >= params.shifting.min_time_in_gear - 1e-9)
+    interrupted = np.count_nonzero(np.array(factors[:150]) < 1.0)
+    assert interrupted * dt == pytest.approx(params.shifting.shift_duration, abs=dt + 1e-9)
+
+
+def test_fixed_gear_mode_never_shifts(car):
+    box = Gearbox(car.params, 4, fixed=True)
+    for v in np.linspace(0, 80, 500):
+        box.update(v, 1.0, 1.0)
+    assert box.gear == 4 and box.shift_factor == 1.0
+
+
+@pytest.mark.parametrize("name", ["car", "truck"])
+@pytest.mark.parametrize("throttle", [0.1, 0.6, 1.0])
+def test_smooth_logic_matches_discrete_ratio_away_from_shift_points(name, throttle, request):
+    params = request.getfixturevalue(name).params
+    v, u = ca.SX.sym("v"), ca.SX.sym("u")
+    ratio_fn = ca.Function("ratio", [v, u], [smooth_gear(params, v, u)[0]])
+    bands = band_speeds(params, throttle)
+    steps = np.abs(np.diff(params.driveline.gear_ratios))
+    top = bands[-1][1] * 1.3
+    checked = 0
+    for speed in np.linspace(0.2, top, 3000):
+        if any(lo - 0.02 * (hi - lo) <= speed <= hi + 0.02 * (hi - lo) for lo, hi in bands):
+            continue
+        gear = schedule_gear(params, speed, throttle)
+        # away from the bands, rising and falling histories agree on this gear
+        discrete = params.driveline.gear_ratios[gear - 1]
+        assert float(ratio_fn(speed, throttle)) == pytest.approx(discrete, abs=1e-3 * steps.max())
+        checked += 1
+    assert checked > 1000
+
+
+def test_gearbox_rejects_an_impossible_gear(car):
+    with pytest.raises(ValueError, match="gear = 9"):
+        Gearbox(car.params, 9)
