@@ -24,8 +24,8 @@ from mpc.atomic import write_text
 
 SETTINGS = {
     "rk": [{"rk_substeps": n} for n in (1, 2, 4, 8, 16)],
-    "cvodes": [{"tolerance": t} for t in (1e-6, 1e-8, 1e-10, 1e-12)],
-    "scipy": [{"tolerance": t} for t in (1e-6, 1e-8, 1e-10, 1e-12)],
+    "cvodes": [{"tolerance": t} for t in (1e-4, 1e-6, 1e-8, 1e-10, 1e-12)],
+    "scipy": [{"tolerance": t} for t in (1e-3, 1e-4, 1e-6, 1e-8, 1e-10, 1e-12)],
 }
 
 

@@ -125,6 +125,19 @@ def ranged_run(model: VehicleModel, v_from: float, v_to: float, method: str = "r
     )
 
 
+def held_gear_time(model: VehicleModel, figure: str) -> tuple[float, int]:
+    """A ranged figure with the cruise gear held (no kick-down): ``(time [s], gear)``.
+
+    Sources of ranged figures often do not say whether the gearbox may kick down; this is
+    the other reading of the test.
+    """
+    v_from, v_to = _range_of(figure)
+    cruise = cruise_point(model, v_from)
+    run = simulate(model, 120.0, throttle=RANGED_THROTTLE, speed0=v_from, load0=cruise.load,
+                   fixed_gear=cruise.gear, stop_speed=v_to)
+    return run.time_to_speed(v_to), cruise.gear
+
+
 def validate_vehicle(
     model: VehicleModel, vehicle: str, method: str = "rk", references: tuple[Reference, ...] | None = None
 ):

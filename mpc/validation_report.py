@@ -18,13 +18,18 @@ from matplotlib.figure import Figure
 
 from models.dynamics import VehicleModel, build_vehicle
 from models.simulate import SimulationResult
-from models.validation import ValidationRow, validate_vehicle
+from models.validation import ValidationRow, held_gear_time, validate_vehicle
 from models.vehicle_file import load_vehicle
 from mpc.atomic import save_figure, write_text
 
 CSV_COLUMNS = ("vehicle", "figure", "unit", "real_world", "model", "error_pct", "thesis_model", "thesis_lpf")
 VALIDATED = (("car", "car"), ("truck", "truck"), ("car_thesis_engine", "car"))
 """(vehicle file, vehicle class) pairs that ``speedmpc validate`` runs."""
+FILE_NOTES = {
+    "car_thesis_engine": "the thesis's tuned engine (581 N m, 8000 rpm) is stronger than the production cars "
+    "the real-world figures were measured on",
+}
+"""Why a whole vehicle file is expected to differ from the real-world figures."""
 TOLERANCE_PCT = 10.0
 """Goal: every real-world figure within this many percent."""
 
@@ -164,9 +169,13 @@ def markdown_report(results: list[VehicleValidation]) -> str:
         for row in r.rows:
             ref = row.reference
             if math.isfinite(row.error_pct) and abs(row.error_pct) > TOLERANCE_PCT:
-                reason = ref.note or "no documented cause"
+                reasons = [x for x in (FILE_NOTES.get(r.file), ref.note) if x] or ["no documented cause"]
+                if ref.throttle != 1.0 and r.file not in FILE_NOTES:
+                    held, gear = held_gear_time(r.model, ref.figure)
+                    reasons.append(f"with the cruise gear ({gear}) held, no kick-down, the model gives {held:.2f} s")
                 notes.append(
-                    f"- `{r.file}` {ref.figure} (real {ref.real_world:g} {ref.unit}, model {row.model:.2f}): {reason}."
+                    f"- `{r.file}` {ref.figure} (real {ref.real_world:g} {ref.unit}, model {row.model:.2f}): "
+                    f"{'; '.join(reasons)}."
                 )
     parts.append("\n".join(notes) + "\n" if notes else "None.\n")
     return "\n".join(parts)
