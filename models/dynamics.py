@@ -110,6 +110,12 @@ class VehicleModel:
         ``(x, u, d) -> xdot`` with the smooth symbolic gear logic (for optimisation).
     outputs_smooth : casadi.Function
         ``(x, u, d) -> OUTPUT_NAMES`` with the smooth gear logic (``gear`` fractional).
+    ode_predict : casadi.Function
+        ``(x, u, d, schedule_throttle, engaged_gear) -> xdot``: smooth gear logic anchored
+        at the engaged gear, shift speeds at a given throttle (how a controller predicts the
+        plant without making the gear a function of its own decision variables).
+    outputs_predict : casadi.Function
+        ``(x, u, d, schedule_throttle, engaged_gear) -> OUTPUT_NAMES``, likewise.
     """
 
     params: VehicleParams
@@ -119,6 +125,8 @@ class VehicleModel:
     outputs: ca.Function
     ode_smooth: ca.Function
     outputs_smooth: ca.Function
+    ode_predict: ca.Function
+    outputs_predict: ca.Function
     state_names: tuple[str, ...] = STATE_NAMES
     input_names: tuple[str, ...] = INPUT_NAMES
     disturbance_names: tuple[str, ...] = DISTURBANCE_NAMES
@@ -238,19 +246,36 @@ def build_vehicle(params: VehicleParams) -> VehicleModel:
         ["x", "u", "d", "gear_ratio", "shift_factor", "gear_number"],
         list(OUTPUT_NAMES),
     )
-    smooth_ratio, smooth_gear_number = smooth_gear(params, x[1], u[0])
-    xdot_s, out_s = _forces(params, torque, converter, x, u, d, smooth_ratio, 1.0)
-    ode_smooth = ca.Function("ode_smooth", [x, u, d], [xdot_s], ["x", "u", "d"], ["xdot"])
-    outputs_smooth = ca.Function(
-        "outputs_smooth",
-        [x, u, d],
-        [smooth_gear_number] + [out_s[k] for k in OUTPUT_NAMES[1:]],
-        ["x", "u", "d"],
-        list(OUTPUT_NAMES),
+    ode_smooth, outputs_smooth = _smooth_functions(
+        params, torque, converter, "smooth", [x, u, d], ["x", "u", "d"], smooth_gear(params, x[1], u[0])
     )
-    model = VehicleModel(params, torque, converter, ode, outputs, ode_smooth, outputs_smooth)
+    schedule_throttle, engaged = ca.SX.sym("schedule_throttle"), ca.SX.sym("engaged_gear")
+    ode_predict, outputs_predict = _smooth_functions(
+        params,
+        torque,
+        converter,
+        "predict",
+        [x, u, d, schedule_throttle, engaged],
+        ["x", "u", "d", "schedule_throttle", "engaged_gear"],
+        smooth_gear(params, x[1], schedule_throttle, engaged),
+    )
+    model = VehicleModel(
+        params, torque, converter, ode, outputs, ode_smooth, outputs_smooth, ode_predict, outputs_predict
+    )
     _check_test_point(model)
     return model
+
+
+def _smooth_functions(params, torque, converter, suffix, inputs, names, gear_logic):
+    """``ode_<suffix>`` and ``outputs_<suffix>`` with a smooth gear logic ``(ratio, gear)``."""
+    x, u, d = inputs[0], inputs[1], inputs[2]
+    ratio, gear_number = gear_logic
+    xdot, out = _forces(params, torque, converter, x, u, d, ratio, 1.0)
+    ode = ca.Function(f"ode_{suffix}", inputs, [xdot], names, ["xdot"])
+    outputs = ca.Function(
+        f"outputs_{suffix}", inputs, [gear_number] + [out[k] for k in OUTPUT_NAMES[1:]], names, list(OUTPUT_NAMES)
+    )
+    return ode, outputs
 
 
 def _check_test_point(model: VehicleModel) -> None:
@@ -259,6 +284,10 @@ def _check_test_point(model: VehicleModel) -> None:
     x0 = [0.0, 20.0, 0.5]
     u0 = [0.5, 0.0]
     d0 = [0.0, 0.0, 0.0]
-    values = [model.ode(x0, u0, d0, p.driveline.gear_ratios[-1], 1.0), model.ode_smooth(x0, u0, d0)]
+    values = [
+        model.ode(x0, u0, d0, p.driveline.gear_ratios[-1], 1.0),
+        model.ode_smooth(x0, u0, d0),
+        model.ode_predict(x0, u0, d0, 0.5, p.n_gears),
+    ]
     if not all(np.all(np.isfinite(np.array(v))) for v in values):
         raise ValueError(f"build_vehicle: model of '{p.name}' gives non-finite values at a test point")

@@ -10,7 +10,9 @@ lands below the downshift threshold of the new gear, so shifts cannot chatter.
   transmitted torque for the shift duration. A fixed-gear mode never shifts.
 * :func:`smooth_gear` is the *smooth symbolic* form for optimisation: the gear ratio as a
   sum of tanh steps centred in each hysteresis band. Away from the bands it equals the
-  discrete ratio (to 7e-4 of a ratio step at the band edges, far less beyond).
+  discrete ratio (to 7e-4 of a ratio step at the band edges, far less beyond). Anchored at
+  the engaged gear, the steps move to the band edges the discrete gearbox shifts at, which
+  is the form a controller uses to predict the plant.
 
 Gears below ``launch.start_gear`` are never selected: the vehicle starts and stops in it.
 """
@@ -62,13 +64,20 @@ def band_speeds(params: VehicleParams, throttle):
     return bands
 
 
-def smooth_gear(params: VehicleParams, speed, throttle):
+def smooth_gear(params: VehicleParams, speed, throttle, engaged_gear=None):
     """Smooth gear ratio and (fractional) gear number at a road speed and throttle.
 
     Parameters
     ----------
     params : VehicleParams
     speed, throttle : casadi.SX or float
+        Road speed [m/s] and the throttle the shift speeds are taken at.
+    engaged_gear : casadi.SX or int, optional
+        Without it each step sits at the centre of its hysteresis band (the gear the
+        schedule holds in steady driving). With it the logic is anchored at the engaged
+        gear, as the discrete gearbox is: steps above it sit at their upshift speeds, steps
+        below it at their downshift speeds, so the engaged gear is kept over its whole
+        hysteresis range (use this form to predict the plant).
 
     Returns
     -------
@@ -81,7 +90,10 @@ def smooth_gear(params: VehicleParams, speed, throttle):
     gear = float(k0)
     for j, (v_down, v_up) in enumerate(band_speeds(params, throttle)):
         k = k0 + j
-        centre = 0.5 * (v_down + v_up)
+        if engaged_gear is None:
+            centre = 0.5 * (v_down + v_up)
+        else:
+            centre = ca.if_else(engaged_gear <= k, v_up, v_down)
         width = (v_up - v_down) / BAND_SHARPNESS
         step = 0.5 * (1.0 + ca.tanh((speed - centre) / width))
         ratio = ratio + (ratios[k] - ratios[k - 1]) * step

@@ -133,8 +133,15 @@ def held_gear_time(model: VehicleModel, figure: str) -> tuple[float, int]:
     """
     v_from, v_to = _range_of(figure)
     cruise = cruise_point(model, v_from)
-    run = simulate(model, 120.0, throttle=RANGED_THROTTLE, speed0=v_from, load0=cruise.load,
-                   fixed_gear=cruise.gear, stop_speed=v_to)
+    run = simulate(
+        model,
+        120.0,
+        throttle=RANGED_THROTTLE,
+        speed0=v_from,
+        load0=cruise.load,
+        fixed_gear=cruise.gear,
+        stop_speed=v_to,
+    )
     return run.time_to_speed(v_to), cruise.gear
 
 
