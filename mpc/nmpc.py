@@ -1,0 +1,378 @@
+"""Nonlinear MPC for speed tracking, built from the same CasADi vehicle model.
+
+Transcription: multiple shooting over ``N`` intervals of the sample time ``Ts``, each
+integrated with ``M`` RK4 steps of the smooth-gear model anchored at the engaged gear
+(``VehicleModel.ode_predict``, shift speeds at the previous plan's throttle, so the gear is
+not a function of the decision variables) on the states ``[v, load]`` (position is not
+needed: the grade comes as a preview sampled along the horizon). Decision variables:
+states, inputs ``[throttle, brake]`` (hard bounds [0, 1]) and non-negative slacks of the
+soft constraints.
+
+Cost: ``Σ w_v (v_k - v_ref,k)²`` + input-rate penalty ``Σ w_du |u_k - u_{k-1}|²`` (from the
+applied command) + ``w_brake Σ brake_k`` + optional energy term ``w_fuel Σ fuel_k Ts``
++ slack penalties ``w_slack Σ (σ + σ²)``.
+Soft constraints: comfort acceleration ``-d_max ≤ (v_{k+1} - v_k)/Ts ≤ a_max``, jerk
+``|Δa/Ts| ≤ j_max`` and, optionally, the speed limit ``v_k ≤ v_lim,k``.
+
+Solvers (:class:`MPCSettings.solver`): ``"ipopt"``; ``"sqp"`` (CasADi ``sqpmethod`` with
+the code-generable ``qrqp`` QP solver, exact Hessian convexified by regularisation so line
+searches see descent directions); ``"rti"`` (one SQP iteration per sample, QP iterations
+capped). The solver status is always checked: a failed solve is never applied. The
+fallback is the previous successful plan shifted by one sample (while it lasts), then a
+PI controller; each use is counted and reported in the command.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from models.dynamics import VehicleModel
+from mpc.controller import ComfortLimits, Command, Controller, Observation
+from mpc.pi import PIController, PISettings
+
+SOLVERS = ("ipopt", "sqp", "rti")
+
+
+@dataclass(frozen=True)
+class MPCSettings:
+    """Horizon, weights, constraints and solver of :class:`MPCController`."""
+
+    sample_time: float = 0.2
+    """Ts [s]."""
+    horizon: int = 20
+    """Number of shooting intervals N."""
+    substeps: int = 1
+    """RK4 steps per interval M."""
+    w_speed: float = 1.0
+    """Weight of the squared speed error [1/(m/s)²]."""
+    w_rate: float = 2.0
+    """Weight of the squared input change per sample."""
+    w_brake: float = 0.05
+    """Linear weight of brake use (prefers coasting over braking)."""
+    w_overlap: float = 10.0
+    """Weight of ``throttle · brake``: driving against the brakes wastes energy."""
+    w_fuel: float = 0.0
+    """Weight of the fuel burnt [1/kg] (energy term, off by default)."""
+    w_slack: float = 1e3
+    """Weight of the soft-constraint slacks (linear and quadratic)."""
+    comfort: ComfortLimits = field(default_factory=ComfortLimits.car)
+    """Soft comfort acceleration, deceleration and jerk limits."""
+    speed_limit: bool = False
+    """Enforce the previewed speed limit as a soft constraint."""
+    grade_preview: bool = True
+    """Use the previewed grade; if False the MPC assumes today's grade over the horizon."""
+    solver: str = "ipopt"
+    """``ipopt``, ``sqp`` or ``rti``."""
+    max_iter: int = 50
+    """Iteration limit of IPOPT and SQP."""
+    qp_max_iter: int = 50
+    """Iteration cap of the QP solver in ``sqp`` and ``rti`` mode."""
+    tolerance: float = 1e-6
+    """Optimality tolerance."""
+
+    def __post_init__(self):
+        for name in ("sample_time", "w_speed", "tolerance"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
+                raise ValueError(f"MPCSettings: {name} = {value!r}: must be a positive number")
+        for name in ("w_rate", "w_brake", "w_overlap", "w_fuel", "w_slack"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and value >= 0 and math.isfinite(value)):
+                raise ValueError(f"MPCSettings: {name} = {value!r}: must be a number >= 0")
+        for name in ("horizon", "substeps", "max_iter", "qp_max_iter"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and value >= 1):
+                raise ValueError(f"MPCSettings: {name} = {value!r}: must be an integer >= 1")
+        if self.solver not in SOLVERS:
+            raise ValueError(f"MPCSettings: solver = {self.solver!r}: must be one of {list(SOLVERS)}")
+
+
+@dataclass
+class MPCSolution:
+    """One solve: success, status, plan and solver statistics."""
+
+    success: bool
+    status: str
+    states: np.ndarray
+    inputs: np.ndarray
+    iterations: int
+    solve_time: float
+    raw: dict = field(default_factory=dict, repr=False)
+
+
+class SpeedTrackingOCP:
+    """The optimal control problem of one MPC step and its solver (see module docstring).
+
+    Parameters
+    ----------
+    model : VehicleModel
+    settings : MPCSettings
+    """
+
+    def __init__(self, model: VehicleModel, settings: MPCSettings):
+        self.model, self.settings = model, settings
+        n, ts, m = settings.horizon, settings.sample_time, settings.substeps
+        x = ca.SX.sym("x", 2)  # v, load
+        u = ca.SX.sym("u", 2)
+        d = ca.SX.sym("d", 3)
+        schedule = ca.SX.sym("schedule", 2)  # throttle the shift speeds are taken at, engaged gear
+        full = ca.vertcat(0.0, x)
+        f = model.ode_predict(full, u, d, schedule[0], schedule[1])[1:3]
+        fuel = model.outputs_predict(full, u, d, schedule[0], schedule[1])[model.output_names.index("fuel_rate")]
+        h = ts / m
+        xk = x
+        for _ in range(m):
+            k1 = ca.substitute(f, x, xk)
+            k2 = ca.substitute(f, x, xk + h / 2 * k1)
+            k3 = ca.substitute(f, x, xk + h / 2 * k2)
+            k4 = ca.substitute(f, x, xk + h * k3)
+            xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        self.interval = ca.Function(
+            "interval", [x, u, d, schedule], [xk, fuel], ["x", "u", "d", "schedule"], ["xf", "fuel_rate"]
+        )
+
+        # parameters: x0 (2), u_prev (2), a_prev, payload, gear, v_ref (N+1), grade (N), wind (N), v_lim (N+1),
+        # schedule throttle (N): the throttle of the previous plan, at which the shift speeds are taken
+        X = ca.SX.sym("X", 2, n + 1)
+        U = ca.SX.sym("U", 2, n)
+        S_acc = ca.SX.sym("S_acc", n)
+        S_jerk = ca.SX.sym("S_jerk", n)
+        S_lim = ca.SX.sym("S_lim", n + 1)
+        x0 = ca.SX.sym("x0", 2)
+        u_prev = ca.SX.sym("u_prev", 2)
+        a_prev = ca.SX.sym("a_prev")
+        payload = ca.SX.sym("payload")
+        gear = ca.SX.sym("gear")
+        v_ref = ca.SX.sym("v_ref", n + 1)
+        grade = ca.SX.sym("grade", n)
+        wind = ca.SX.sym("wind", n)
+        v_lim = ca.SX.sym("v_lim", n + 1)
+        schedule_throttle = ca.SX.sym("schedule_throttle", n)
+        c = settings.comfort
+        cost = 0
+        g, lbg, ubg = [X[:, 0] - x0], [0, 0], [0, 0]
+        accel_before = a_prev
+        for k in range(n):
+            dk = ca.vertcat(grade[k], wind[k], payload)
+            xf, fuel_k = self.interval(X[:, k], U[:, k], dk, ca.vertcat(schedule_throttle[k], gear))
+            g.append(X[:, k + 1] - xf)
+            lbg += [0, 0]
+            ubg += [0, 0]
+            accel = (X[0, k + 1] - X[0, k]) / ts
+            g += [accel - S_acc[k], accel + S_acc[k]]
+            lbg += [-ca.inf, -c.decel]
+            ubg += [c.accel, ca.inf]
+            jerk = (accel - accel_before) / ts
+            g += [jerk - S_jerk[k], jerk + S_jerk[k]]
+            lbg += [-ca.inf, -c.jerk]
+            ubg += [c.jerk, ca.inf]
+            accel_before = accel
+            previous = u_prev if k == 0 else U[:, k - 1]
+            cost += settings.w_speed * (X[0, k + 1] - v_ref[k + 1]) ** 2
+            cost += settings.w_rate * ca.sumsqr(U[:, k] - previous)
+            cost += settings.w_brake * U[1, k] + settings.w_overlap * U[0, k] * U[1, k]
+            cost += settings.w_fuel * fuel_k * ts
+        if settings.speed_limit:
+            for k in range(n + 1):
+                g.append(X[0, k] - S_lim[k])
+                lbg.append(-ca.inf)
+                ubg.append(v_lim[k])
+        slacks = ca.vertcat(S_acc, S_jerk, S_lim)
+        cost += settings.w_slack * (ca.sum1(slacks) + ca.sumsqr(slacks))
+        self.n_x, self.n_u = 2 * (n + 1), 2 * n
+        w = ca.vertcat(ca.vec(X), ca.vec(U), slacks)
+        p = ca.vertcat(x0, u_prev, a_prev, payload, gear, v_ref, grade, wind, v_lim, schedule_throttle)
+        self.n_w, self.n_p = w.numel(), p.numel()
+        lbw = np.concatenate([np.tile([0.0, 0.0], n + 1), np.zeros(2 * n), np.zeros(slacks.numel())])
+        ubw = np.concatenate([np.tile([np.inf, 1.0], n + 1), np.ones(2 * n), np.full(slacks.numel(), np.inf)])
+        self.bounds = {"lbx": lbw, "ubx": ubw, "lbg": np.array(lbg, dtype=float), "ubg": np.array(ubg, dtype=float)}
+        self.nlp = {"x": w, "p": p, "f": cost, "g": ca.vertcat(*g)}
+        self.solver = self._build_solver()
+
+    def _build_solver(self):
+        s = self.settings
+        if s.solver == "ipopt":
+            opts = {
+                "ipopt.print_level": 0,
+                "print_time": False,
+                "ipopt.max_iter": s.max_iter,
+                "ipopt.tol": s.tolerance,
+                "ipopt.sb": "yes",
+                "ipopt.warm_start_init_point": "yes",
+                "ipopt.mu_init": 1e-3,
+            }
+            return ca.nlpsol("mpc", "ipopt", self.nlp, opts)
+        qp = {
+            "max_iter": s.qp_max_iter,
+            "print_iter": False,
+            "print_header": False,
+            "print_info": False,
+            "error_on_fail": False,
+        }
+        opts = {
+            "qpsol": "qrqp",
+            "qpsol_options": qp,
+            "print_header": False,
+            "print_iteration": False,
+            "print_status": False,
+            "print_time": False,
+            "convexify_strategy": "regularize",
+            "convexify_margin": 1e-6,
+            "error_on_fail": False,
+            "max_iter": 1 if s.solver == "rti" else s.max_iter,
+            "tol_pr": s.tolerance,
+            "tol_du": s.tolerance,
+        }
+        return ca.nlpsol("mpc", "sqpmethod", self.nlp, opts)
+
+    def parameters(self, x0, u_prev, a_prev, payload, gear, preview, schedule_throttle) -> np.ndarray:
+        """The parameter vector for one solve (preview arrays trimmed to the horizon)."""
+        n = self.settings.horizon
+        grade = np.asarray(preview.grade[:n], dtype=float)
+        if not self.settings.grade_preview:
+            grade = np.full(n, grade[0])
+        limit = np.full(n + 1, np.inf) if preview.speed_limit is None else np.asarray(preview.speed_limit)[: n + 1]
+        return np.concatenate(
+            [
+                x0,
+                u_prev,
+                [a_prev, payload, gear],
+                preview.speed_ref[: n + 1],
+                grade,
+                preview.headwind[:n],
+                np.minimum(limit, 1e3),
+                schedule_throttle,
+            ]
+        )
+
+    def solve(self, params: np.ndarray, guess: np.ndarray, lam_x=None, lam_g=None) -> MPCSolution:
+        """Solve once from a guess; status checked, nothing assumed about success."""
+        args = dict(self.bounds, x0=guess, p=params)
+        if lam_x is not None:
+            args.update(lam_x0=lam_x, lam_g0=lam_g)
+        start = time.perf_counter()
+        out = self.solver(**args)
+        elapsed = time.perf_counter() - start
+        stats = self.solver.stats()
+        status = str(stats.get("return_status", "unknown"))
+        w = np.array(out["x"]).ravel()
+        finite = bool(np.all(np.isfinite(w)))
+        if self.settings.solver == "rti":
+            success = finite and status in ("Solve_Succeeded", "Maximum_Iterations_Exceeded", "max_iter")
+            success = success and self._qp_succeeded(stats)
+        else:
+            success = bool(stats.get("success", False)) and finite
+        n = self.settings.horizon
+        states = w[: self.n_x].reshape(n + 1, 2).T
+        inputs = w[self.n_x : self.n_x + self.n_u].reshape(n, 2).T
+        iterations = int(stats.get("iter_count", 0))
+        raw = {
+            "w": w,
+            "lam_x": np.array(out["lam_x"]).ravel(),
+            "lam_g": np.array(out["lam_g"]).ravel(),
+            "g": np.array(out["g"]).ravel(),
+            "f": float(out["f"]),
+            "stats": stats,
+        }
+        return MPCSolution(success, status, states, inputs, iterations, elapsed, raw)
+
+    @staticmethod
+    def _qp_succeeded(stats) -> bool:
+        qp = stats.get("iterations", {})
+        flags = qp.get("qp_success", None) if isinstance(qp, dict) else None
+        return True if flags is None else bool(np.all(flags))
+
+    def initial_guess(self, x0, u0, v_ref) -> np.ndarray:
+        """A cold-start guess: the reference speed profile, the current load and input held."""
+        n = self.settings.horizon
+        states = np.column_stack([np.asarray(v_ref[: n + 1], dtype=float), np.full(n + 1, x0[1])])
+        states[0] = x0
+        inputs = np.tile(u0, (n, 1))
+        return np.concatenate([states.ravel(), inputs.ravel(), np.zeros(self.n_w - self.n_x - self.n_u)])
+
+
+class MPCController(Controller):
+    """Nonlinear MPC with warm start, status checks and a counted fallback.
+
+    Parameters
+    ----------
+    model : VehicleModel
+    settings : MPCSettings
+    fallback : PISettings
+        Settings of the PI controller that takes over when no plan is left.
+    """
+
+    name = "mpc"
+
+    def __init__(self, model: VehicleModel, settings: MPCSettings, fallback: PISettings):
+        super().__init__(settings.sample_time, settings.horizon)
+        self.model, self.settings = model, settings
+        self.ocp = SpeedTrackingOCP(model, settings)
+        self.fallback_pi = PIController(model, fallback)
+        self.reset()
+
+    def reset(self) -> None:
+        self.last: MPCSolution | None = None
+        self.plan_age = 0
+        self.previous_speed: float | None = None
+        self.fallback_pi.reset()
+        self.failures = 0
+
+    def _warm_start(self) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        raw = self.last.raw
+        n, nx, nu = self.settings.horizon, self.ocp.n_x, self.ocp.n_u
+        w = raw["w"].copy()
+        states = w[:nx].reshape(n + 1, 2)
+        inputs = w[nx : nx + nu].reshape(n, 2)
+        states = np.vstack([states[1:], states[-1:]])
+        inputs = np.vstack([inputs[1:], inputs[-1:]])
+        w[:nx], w[nx : nx + nu] = states.ravel(), inputs.ravel()
+        return w, raw["lam_x"], raw["lam_g"]
+
+    def step(self, observation: Observation) -> Command:
+        start = time.perf_counter()
+        x0 = np.asarray(observation.state[1:3], dtype=float)
+        ts = self.sample_time
+        a_prev = 0.0 if self.previous_speed is None else (observation.speed - self.previous_speed) / ts
+        self.previous_speed = observation.speed
+        n = self.settings.horizon
+        if self.last is not None and self.last.success:
+            schedule = np.concatenate([self.last.inputs[0, 1:], self.last.inputs[0, -1:]])
+        else:
+            schedule = np.full(n, observation.previous[0])
+        params = self.ocp.parameters(
+            x0,
+            np.asarray(observation.previous, dtype=float),
+            a_prev,
+            observation.payload,
+            observation.gear,
+            observation.preview,
+            schedule,
+        )
+        if self.last is not None and self.last.success:
+            guess, lam_x, lam_g = self._warm_start()
+            guess[:2] = x0
+        else:
+            guess, lam_x, lam_g = self.ocp.initial_guess(x0, np.asarray(observation.previous), params[7:]), None, None
+        solution = self.ocp.solve(params, guess, lam_x, lam_g) if np.all(np.isfinite(params)) else None
+        elapsed = time.perf_counter() - start
+        if solution is not None and solution.success:
+            self.last, self.plan_age = solution, 0
+            self.fallback_pi.integral = 0.0
+            throttle, brake = np.clip(solution.inputs[:, 0], 0.0, 1.0)
+            return Command(float(throttle), float(brake), "ok", elapsed, solution.iterations, "")
+        self.failures += 1
+        status = "invalid_input" if solution is None else solution.status
+        iterations = 0 if solution is None else solution.iterations
+        self.plan_age += 1
+        if self.last is not None and self.last.success and self.plan_age < self.settings.horizon:
+            throttle, brake = np.clip(self.last.inputs[:, self.plan_age], 0.0, 1.0)
+            return Command(float(throttle), float(brake), status, elapsed, iterations, "shifted_plan")
+        self.last = None
+        pi = self.fallback_pi.step(observation)
+        return Command(pi.throttle, pi.brake, status, time.perf_counter() - start, iterations, "pi")
