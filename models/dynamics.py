@@ -10,8 +10,9 @@ Forces, per driven vehicle (SI units):
 
 * engine speed ``ω_e = smax(ω_in, ω_launch(throttle))`` where ``ω_in = i_g i_f v / r``
   (``smax``/``smin`` are softplus-smoothed max/min, exact to rounding away from the corner):
-  floored at idle, held at the launch speed while the launch device slips (torque
-  converter with the thesis's torque-ratio table for the car, clutch for the truck);
+  floored at idle, held at the launch speed while the launch device slips during a start
+  (torque converter with the thesis's torque-ratio table for the car, clutch for the
+  truck; closed above 1.2x the speed at which the start gear reaches the launch speed);
 * engine torque ``T_e = load · T_max(ω_e) − (1 − load) · c · T_fric(ω_e)`` with the
   smoothed full-load curve ``T_max`` (0 above cut-off) and closed-throttle drag
   ``T_fric`` acting only through a coupled driveline (``c = ∂ω_e/∂ω_in``);
@@ -155,7 +156,12 @@ def _forces(p: VehicleParams, torque: SmoothCurve, converter: SmoothCurve | None
     overall = ratio * dl.final_drive
 
     input_speed = v * overall / r
-    launch_speed = eng.idle_speed + throttle * (lau.launch_speed - eng.idle_speed)
+    # The launch device slips only while the vehicle starts: above the road speed at which
+    # the start gear reaches the launch speed it is closed (clutch engaged, converter locked
+    # up), and a lugging engine in a high gear is floored at idle only.
+    lock_speed = lau.launch_speed * r / (dl.gear_ratios[lau.start_gear - 1] * dl.final_drive)
+    launching = 1.0 - smooth_step((v - 1.2 * lock_speed) / (0.05 * lock_speed))
+    launch_speed = eng.idle_speed + launching * throttle * (lau.launch_speed - eng.idle_speed)
     slip_width = 0.05 * eng.idle_speed
     engine_speed = smooth_max(input_speed, launch_speed, slip_width)
     coupled = smooth_step((input_speed - launch_speed) / slip_width)

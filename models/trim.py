@@ -12,7 +12,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from models.dynamics import VehicleModel
-from models.gears import schedule_gear
+from models.gears import gearbox_input_speed, schedule_gear, shift_speeds
 
 
 @dataclass(frozen=True)
@@ -45,33 +45,46 @@ def acceleration(
     return float(xdot[1])
 
 
-def cruise_point(
-    model: VehicleModel, speed: float, grade: float = 0.0, headwind: float = 0.0, payload: float = 0.0
-) -> OperatingPoint:
+def cruise_point(model: VehicleModel, speed: float, grade: float = 0.0, headwind: float = 0.0,
+                 payload: float = 0.0) -> OperatingPoint:
     """Throttle and gear that hold ``speed`` [m/s] steady, the gear being the schedule's.
+
+    The settled throttle depends on the gear and the shift speeds on the throttle; the gear
+    returned is the highest one in which the discrete gearbox stays at its own settled
+    throttle (engine speed between the downshift and upshift speeds), else the highest
+    band-centre fixed point of the schedule, else the highest gear that holds the speed.
 
     Raises
     ------
     ValueError
-        If even full throttle cannot hold the speed, or the vehicle accelerates at zero
-        throttle (a descent that needs the brake).
+        If no gear can hold the speed at full throttle, or the vehicle accelerates at zero
+        throttle in every gear (a descent that needs the brake).
     """
-    gear = schedule_gear(model.params, speed, 0.3)
-    for _ in range(5):
+    params = model.params
+    loads = {}
+    for gear in range(params.launch.start_gear, params.n_gears + 1):
 
         def residual(load, gear=gear):
             return acceleration(model, speed, load, gear, 0.0, grade, headwind, payload)
 
-        if residual(1.0) < 0:
-            raise ValueError(f"cruise_point: {speed * 3.6:.1f} km/h cannot be held at full throttle in gear {gear}")
-        if residual(0.0) > 0:
-            raise ValueError(f"cruise_point: {speed * 3.6:.1f} km/h is exceeded even at zero throttle (needs braking)")
-        load = brentq(residual, 0.0, 1.0, xtol=1e-12)
-        new_gear = schedule_gear(model.params, speed, load)
-        if new_gear == gear:
-            break
-        gear = new_gear
-    return OperatingPoint(speed, load, gear, grade, headwind, payload)
+        if residual(1.0) >= 0 and residual(0.0) <= 0:
+            loads[gear] = brentq(residual, 0.0, 1.0, xtol=1e-12)
+    if not loads:
+        top = acceleration(model, speed, 0.0, params.n_gears, 0.0, grade, headwind, payload)
+        what = "is exceeded even at zero throttle (needs braking)" if top > 0 else "cannot be held at full throttle"
+        raise ValueError(f"cruise_point: {speed * 3.6:.1f} km/h {what} in any gear")
+    held = [g for g, load in loads.items() if _gearbox_holds(params, speed, load, g)]
+    consistent = [g for g, load in loads.items() if schedule_gear(params, speed, load) == g]
+    gear = max(held or consistent or loads)
+    return OperatingPoint(speed, loads[gear], gear, grade, headwind, payload)
+
+
+def _gearbox_holds(params, speed: float, load: float, gear: int) -> bool:
+    up, down = shift_speeds(params, load)
+    engine = gearbox_input_speed(params, speed, gear)
+    can_up = gear < params.n_gears
+    can_down = gear > params.launch.start_gear
+    return not (can_up and engine > up) and not (can_down and engine < down)
 
 
 def top_speed(model: VehicleModel, gear: int, grade: float = 0.0, headwind: float = 0.0, payload: float = 0.0) -> float:

@@ -9,8 +9,8 @@ name                          definition
 ``rms_speed_error_mps``       ``sqrt(mean(e_k²))``
 ``max_speed_error_mps``       ``max |e_k|``
 ``overshoot_mps``             largest excursion past the reference, in each stretch of
-                              constant reference after the speed first crosses it
-                              (0 if it never crosses)
+                              constant reference, after the speed first crosses it from
+                              the side of its first error (0 if it never crosses)
 ``settling_time_s``           longest time, over stretches of constant reference that
                               last at least 5 s, from the stretch's start until ``|e|``
                               stays within ``max(2 % of v_ref, 0.2 m/s)``; ``nan`` if a
@@ -69,16 +69,22 @@ def _stretches(v_ref: np.ndarray) -> list[tuple[int, int]]:
 
 
 def overshoot(v: np.ndarray, v_ref: np.ndarray) -> float:
-    """Largest excursion past the reference after crossing it, over constant stretches."""
+    """Largest excursion past the reference after crossing it, over constant stretches.
+
+    The side a stretch approaches from is that of its first error larger than 1 mm/s (a
+    stretch that starts on the reference and is pushed off it by a disturbance counts from
+    there); the overshoot is the largest error on the other side after the first crossing.
+    """
     worst = 0.0
     for a, b in _stretches(v_ref):
         e = v[a:b] - v_ref[a:b]
-        if abs(e[0]) < 1e-9:
+        away = np.nonzero(np.abs(e) > 1e-3)[0]
+        if len(away) == 0:
             continue
-        side = np.sign(e[0])
-        crossed = np.nonzero(np.sign(e) == -side)[0]
+        side = np.sign(e[away[0]])
+        crossed = np.nonzero(side * e[away[0] :] < 0)[0]
         if len(crossed):
-            worst = max(worst, float(np.max(-side * e[crossed[0] :])))
+            worst = max(worst, float(np.max(-side * e[away[0] + crossed[0] :])))
     return worst
 
 

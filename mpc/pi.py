@@ -80,14 +80,26 @@ class ForceMap:
         full = self.outputs(speed, 1.0, gear, payload=payload)
         return closed["traction_force"], full["traction_force"], full["effective_mass"]
 
+    def brake_capacity(self, speed, grade=0.0, payload=0.0) -> float:
+        """Brake force [N] at full pedal: the brakes' maximum, capped by tyre friction."""
+        ratio = self.model.params.driveline.gear_ratios[-1]
+        values = self.model.outputs([0.0, max(speed, 1.0), 0.0], [0.0, 1.0], [grade, 0.0, payload], ratio, 1.0, 1)
+        return float(values[self._names.index("brake_force")])
+
     def road_load(self, speed, grade, wind, payload=0.0) -> float:
         """Aero + rolling + grade force [N]."""
         o = self.outputs(speed, 0.0, self.model.params.launch.start_gear, grade, wind, payload)
         return o["aero_force"] + o["rolling_force"] + o["grade_force"]
 
-    def command(self, force, f0, f1) -> tuple[float, float, float]:
-        """``(throttle, brake, achieved_force)`` for a requested wheel force."""
-        brake_max = self.model.params.brakes.max_force
+    def command(self, force, f0, f1, brake_max=None) -> tuple[float, float, float]:
+        """``(throttle, brake, achieved_force)`` for a requested wheel force.
+
+        ``brake_max`` is the brake force at full pedal (default: the brakes' maximum; pass
+        :meth:`brake_capacity` to include the tyre limit). The brake force is taken linear
+        in the pedal up to it.
+        """
+        if brake_max is None:
+            brake_max = self.model.params.brakes.max_force
         if force >= f0:
             throttle = min(1.0, (force - f0) / max(f1 - f0, 1e-9))
             return throttle, 0.0, f0 + throttle * (f1 - f0)
@@ -128,7 +140,8 @@ class PIController(Controller):
         if s.comfort is not None:
             load = self.map.road_load(v, preview.grade[0], preview.headwind[0], observation.payload)
             limited = min(max(requested, load - m_eff * s.comfort.decel), load + m_eff * s.comfort.accel)
-        throttle, brake, achieved = self.map.command(limited, f0, f1)
+        brake_max = self.map.brake_capacity(v, preview.grade[0], observation.payload)
+        throttle, brake, achieved = self.map.command(limited, f0, f1, brake_max)
         gain = kp / s.ti
         if s.anti_windup == "back_calculation":
             tt = s.tracking_time or s.ti
