@@ -5,19 +5,22 @@ integrated with ``M`` RK4 steps of the smooth-gear model anchored at the engaged
 (``VehicleModel.ode_predict``, shift speeds at the previous plan's throttle, so the gear is
 not a function of the decision variables) on the states ``[v, load]`` (position is not
 needed: the grade comes as a preview sampled along the horizon). Decision variables:
-states, inputs ``[throttle, brake]`` (hard bounds [0, 1]) and non-negative slacks of the
-soft constraints.
+states and inputs ``[throttle, brake]`` (hard bounds [0, 1]); the only constraints are the
+initial state and the shooting gaps, so the SQP's QPs have simple bounds only (an
+active-set QP solver then neither cycles nor stalls on degenerate inequality sets).
 
 Cost: ``Σ w_v (v_k - v_ref,k)²`` + input-rate penalty ``Σ w_du |u_k - u_{k-1}|²`` (from the
-applied command) + ``w_brake Σ brake_k`` + optional energy term ``w_fuel Σ fuel_k Ts``
-+ slack penalties ``w_slack Σ (σ + σ²)``.
-Soft constraints: comfort acceleration ``-d_max ≤ (v_{k+1} - v_k)/Ts ≤ a_max``, jerk
-``|Δa/Ts| ≤ j_max`` and, optionally, the speed limit ``v_k ≤ v_lim,k``.
+applied command) + ``w_brake Σ brake_k`` + ``w_overlap Σ (throttle_k brake_k)²`` + optional
+energy term ``w_fuel Σ fuel_k Ts``
++ soft-constraint penalty ``w_slack Σ max(0, violation)²``.
+Soft constraints are exterior quadratic penalties on the violation: comfort acceleration
+``-d_max ≤ (v_{k+1} - v_k)/Ts ≤ a_max``, jerk ``|Δa/Ts| ≤ j_max`` and, optionally, the
+speed limit ``v_k ≤ v_lim,k``.
 
-Solvers (:class:`MPCSettings.solver`): ``"ipopt"``; ``"sqp"`` (CasADi ``sqpmethod`` with
-the code-generable ``qrqp`` QP solver, exact Hessian convexified by regularisation so line
-searches see descent directions); ``"rti"`` (one SQP iteration per sample, QP iterations
-capped). The solver status is always checked: a failed solve is never applied. The
+Solvers (:class:`MPCSettings.solver`): ``"ipopt"`` (exact Hessian); ``"sqp"`` (CasADi
+``sqpmethod`` with the code-generable ``qrqp`` QP solver and a Gauss-Newton Hessian, so
+every QP is convex and line searches see descent directions); ``"rti"`` (one such SQP
+iteration per sample, QP iterations capped). The solver status is always checked: a failed solve is never applied. The
 fallback is the previous successful plan shifted by one sample (while it lasts), then a
 PI controller; each use is counted and reported in the command.
 """
@@ -36,6 +39,8 @@ from mpc.controller import ComfortLimits, Command, Controller, Observation
 from mpc.pi import PIController, PISettings
 
 SOLVERS = ("ipopt", "sqp", "rti")
+HESSIAN_REGULARISATION = 1e-4
+"""Added to the Gauss-Newton Hessian's diagonal so that every QP is strictly convex."""
 
 
 @dataclass(frozen=True)
@@ -54,12 +59,12 @@ class MPCSettings:
     """Weight of the squared input change per sample."""
     w_brake: float = 0.05
     """Linear weight of brake use (prefers coasting over braking)."""
-    w_overlap: float = 10.0
-    """Weight of ``throttle · brake``: driving against the brakes wastes energy."""
+    w_overlap: float = 100.0
+    """Weight of ``(throttle · brake)²``: driving against the brakes wastes energy."""
     w_fuel: float = 0.0
     """Weight of the fuel burnt [1/kg] (energy term, off by default)."""
-    w_slack: float = 1e3
-    """Weight of the soft-constraint slacks (linear and quadratic)."""
+    w_slack: float = 1e4
+    """Weight of the squared violations of the soft constraints."""
     comfort: ComfortLimits = field(default_factory=ComfortLimits.car)
     """Soft comfort acceleration, deceleration and jerk limits."""
     speed_limit: bool = False
@@ -68,15 +73,22 @@ class MPCSettings:
     """Use the previewed grade; if False the MPC assumes today's grade over the horizon."""
     solver: str = "ipopt"
     """``ipopt``, ``sqp`` or ``rti``."""
-    max_iter: int = 50
+    max_iter: int = 100
     """Iteration limit of IPOPT and SQP."""
-    qp_max_iter: int = 50
-    """Iteration cap of the QP solver in ``sqp`` and ``rti`` mode."""
+    rti_iterations: int = 3
+    """SQP iterations per sample in ``rti`` mode."""
+    line_search_iterations: int = 3
+    """Line-search iterations of the SQP paths (0: full steps)."""
+    qp_max_iter: int = 200
+    """Iteration cap of the QP solver in ``sqp`` and ``rti`` mode (an active-set solver may
+    need one iteration per bound that becomes active)."""
     tolerance: float = 1e-6
-    """Optimality tolerance."""
+    """Optimality tolerance of IPOPT and primal tolerance of the SQP."""
+    dual_tolerance: float = 1e-4
+    """Dual-infeasibility tolerance of the SQP (its Gauss-Newton steps converge linearly)."""
 
     def __post_init__(self):
-        for name in ("sample_time", "w_speed", "tolerance"):
+        for name in ("sample_time", "w_speed", "tolerance", "dual_tolerance"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
                 raise ValueError(f"MPCSettings: {name} = {value!r}: must be a positive number")
@@ -140,9 +152,6 @@ class SpeedTrackingOCP:
         # schedule throttle (N): the throttle of the previous plan, at which the shift speeds are taken
         X = ca.SX.sym("X", 2, n + 1)
         U = ca.SX.sym("U", 2, n)
-        S_acc = ca.SX.sym("S_acc", n)
-        S_jerk = ca.SX.sym("S_jerk", n)
-        S_lim = ca.SX.sym("S_lim", n + 1)
         x0 = ca.SX.sym("x0", 2)
         u_prev = ca.SX.sym("u_prev", 2)
         a_prev = ca.SX.sym("a_prev")
@@ -154,44 +163,58 @@ class SpeedTrackingOCP:
         v_lim = ca.SX.sym("v_lim", n + 1)
         schedule_throttle = ca.SX.sym("schedule_throttle", n)
         c = settings.comfort
-        cost = 0
-        g, lbg, ubg = [X[:, 0] - x0], [0, 0], [0, 0]
+        weight = math.sqrt(settings.w_slack)
+
+        def excess(value, limit):
+            return weight * ca.fmax(value - limit, 0.0)
+
+        residuals = []  # least-squares part of the cost: sum of squares
+        cost = 0  # the rest: linear terms
+        g = [X[:, 0] - x0]
         accel_before = a_prev
         for k in range(n):
             dk = ca.vertcat(grade[k], wind[k], payload)
             xf, fuel_k = self.interval(X[:, k], U[:, k], dk, ca.vertcat(schedule_throttle[k], gear))
             g.append(X[:, k + 1] - xf)
-            lbg += [0, 0]
-            ubg += [0, 0]
             accel = (X[0, k + 1] - X[0, k]) / ts
-            g += [accel - S_acc[k], accel + S_acc[k]]
-            lbg += [-ca.inf, -c.decel]
-            ubg += [c.accel, ca.inf]
             jerk = (accel - accel_before) / ts
-            g += [jerk - S_jerk[k], jerk + S_jerk[k]]
-            lbg += [-ca.inf, -c.jerk]
-            ubg += [c.jerk, ca.inf]
             accel_before = accel
             previous = u_prev if k == 0 else U[:, k - 1]
-            cost += settings.w_speed * (X[0, k + 1] - v_ref[k + 1]) ** 2
-            cost += settings.w_rate * ca.sumsqr(U[:, k] - previous)
-            cost += settings.w_brake * U[1, k] + settings.w_overlap * U[0, k] * U[1, k]
+            residuals += [
+                math.sqrt(settings.w_speed) * (X[0, k + 1] - v_ref[k + 1]),
+                math.sqrt(settings.w_rate) * (U[:, k] - previous),
+                math.sqrt(settings.w_overlap) * U[0, k] * U[1, k],
+                excess(accel, c.accel),
+                excess(-accel, c.decel),
+                excess(jerk, c.jerk),
+                excess(-jerk, c.jerk),
+            ]
+            if settings.speed_limit:
+                residuals.append(excess(X[0, k + 1], v_lim[k + 1]))
+            cost += settings.w_brake * U[1, k]
             cost += settings.w_fuel * fuel_k * ts
-        if settings.speed_limit:
-            for k in range(n + 1):
-                g.append(X[0, k] - S_lim[k])
-                lbg.append(-ca.inf)
-                ubg.append(v_lim[k])
-        slacks = ca.vertcat(S_acc, S_jerk, S_lim)
-        cost += settings.w_slack * (ca.sum1(slacks) + ca.sumsqr(slacks))
+        residual = ca.vertcat(*residuals)
+        cost += ca.sumsqr(residual)
         self.n_x, self.n_u = 2 * (n + 1), 2 * n
-        w = ca.vertcat(ca.vec(X), ca.vec(U), slacks)
+        w = ca.vertcat(ca.vec(X), ca.vec(U))
         p = ca.vertcat(x0, u_prev, a_prev, payload, gear, v_ref, grade, wind, v_lim, schedule_throttle)
         self.n_w, self.n_p = w.numel(), p.numel()
-        lbw = np.concatenate([np.tile([0.0, 0.0], n + 1), np.zeros(2 * n), np.zeros(slacks.numel())])
-        ubw = np.concatenate([np.tile([np.inf, 1.0], n + 1), np.ones(2 * n), np.full(slacks.numel(), np.inf)])
-        self.bounds = {"lbx": lbw, "ubx": ubw, "lbg": np.array(lbg, dtype=float), "ubg": np.array(ubg, dtype=float)}
+        # speed >= 0, inputs in [0, 1]; no bounds on the load: its dynamics keep it in [0, 1],
+        # and redundant bounds that touch at full throttle make the QPs degenerate
+        lbw = np.concatenate([np.tile([0.0, -np.inf], n + 1), np.zeros(2 * n)])
+        ubw = np.concatenate([np.full(2 * (n + 1), np.inf), np.ones(2 * n)])
+        n_g = 2 * (n + 1)
+        self.bounds = {"lbx": lbw, "ubx": ubw, "lbg": np.zeros(n_g), "ubg": np.zeros(n_g)}
         self.nlp = {"x": w, "p": p, "f": cost, "g": ca.vertcat(*g)}
+        # Gauss-Newton Hessian of the Lagrangian for the SQP paths: 2 J'J of the least-squares
+        # residuals, positive semi-definite by construction (constraint curvature and the
+        # fuel term's curvature are left out), so every QP is convex.
+        lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", self.nlp["g"].numel())
+        jac_r = ca.jacobian(residual, w)
+        self.gauss_newton = ca.Function("gauss_newton_hessian", [w, p, lam_f, lam_g],
+                                        [lam_f * (2 * ca.mtimes(jac_r.T, jac_r)
+                                                  + HESSIAN_REGULARISATION * ca.DM.eye(w.numel()))],
+                                        ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
         self.solver = self._build_solver()
 
     def _build_solver(self):
@@ -221,12 +244,12 @@ class SpeedTrackingOCP:
             "print_iteration": False,
             "print_status": False,
             "print_time": False,
-            "convexify_strategy": "regularize",
-            "convexify_margin": 1e-6,
+            "hess_lag": self.gauss_newton,
             "error_on_fail": False,
-            "max_iter": 1 if s.solver == "rti" else s.max_iter,
+            "max_iter": s.rti_iterations if s.solver == "rti" else s.max_iter,
+            "max_iter_ls": s.line_search_iterations,
             "tol_pr": s.tolerance,
-            "tol_du": s.tolerance,
+            "tol_du": s.dual_tolerance,
         }
         return ca.nlpsol("mpc", "sqpmethod", self.nlp, opts)
 
@@ -287,13 +310,27 @@ class SpeedTrackingOCP:
         flags = qp.get("qp_success", None) if isinstance(qp, dict) else None
         return True if flags is None else bool(np.all(flags))
 
-    def initial_guess(self, x0, u0, v_ref) -> np.ndarray:
-        """A cold-start guess: the reference speed profile, the current load and input held."""
+    def initial_guess(self, params: np.ndarray, x0, u0) -> np.ndarray:
+        """A cold-start guess: the input held and the states rolled out through the model.
+
+        A dynamically consistent guess keeps the first QP well scaled (a guess that jumps
+        with the reference would start with huge comfort-penalty gradients).
+        """
         n = self.settings.horizon
-        states = np.column_stack([np.asarray(v_ref[: n + 1], dtype=float), np.full(n + 1, x0[1])])
-        states[0] = x0
-        inputs = np.tile(u0, (n, 1))
-        return np.concatenate([states.ravel(), inputs.ravel(), np.zeros(self.n_w - self.n_x - self.n_u)])
+        grade, wind, payload, gear, schedule = self._disturbances(params)
+        states = [np.asarray(x0, dtype=float)]
+        for k in range(n):
+            xf, _ = self.interval(states[-1], u0, [grade[k], wind[k], payload], [schedule[k], gear])
+            states.append(np.array(xf).ravel())
+        return np.concatenate([np.ravel(states), np.tile(u0, n)])
+
+    def _disturbances(self, params: np.ndarray):
+        n = self.settings.horizon
+        payload, gear = params[5], params[6]
+        grade = params[7 + n + 1 : 7 + 2 * n + 1]
+        wind = params[7 + 2 * n + 1 : 7 + 3 * n + 1]
+        schedule = params[-n:]
+        return grade, wind, payload, gear, schedule
 
 
 class MPCController(Controller):
@@ -358,7 +395,7 @@ class MPCController(Controller):
             guess, lam_x, lam_g = self._warm_start()
             guess[:2] = x0
         else:
-            guess, lam_x, lam_g = self.ocp.initial_guess(x0, np.asarray(observation.previous), params[7:]), None, None
+            guess, lam_x, lam_g = self.ocp.initial_guess(params, x0, np.asarray(observation.previous)), None, None
         solution = self.ocp.solve(params, guess, lam_x, lam_g) if np.all(np.isfinite(params)) else None
         elapsed = time.perf_counter() - start
         if solution is not None and solution.success:
