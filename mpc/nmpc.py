@@ -225,6 +225,7 @@ class SpeedTrackingOCP:
                 "print_time": False,
                 "ipopt.max_iter": s.max_iter,
                 "ipopt.tol": s.tolerance,
+                "ipopt.compl_inf_tol": max(s.tolerance, 1e-12),
                 "ipopt.sb": "yes",
                 "ipopt.warm_start_init_point": "yes",
                 "ipopt.mu_init": 1e-3,

@@ -12,6 +12,7 @@ python-control's, computed on the discrete loop.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import casadi as ca
@@ -112,5 +113,9 @@ def tune_pi(
     controller = kp * (1.0 + sample_time / ti / (z - 1.0))  # I_{k+1} = I_k + Ts kp/ti e_k, as PIController
     plant_d = control.sample_system(control.ss2tf(plant), sample_time, method="zoh")
     loop = controller * plant_d
-    gm, pm, _, wc = control.margin(loop)
+    with warnings.catch_warnings():
+        # python-control announces when it switches to its frequency-response method for
+        # accuracy; the margins are what it returns either way
+        warnings.filterwarnings("ignore", message="stability_margins: Falling back", category=UserWarning)
+        gm, pm, _, wc = control.margin(loop)
     return PITuning(pi_settings, op, plant, loop, float(wc), float(pm), float(gm))
