@@ -224,3 +224,23 @@ def test_bad_settings_name_the_field(field, value):
 def test_comfort_limits_reject_non_positive_values():
     with pytest.raises(ValueError, match="ComfortLimits: decel = -1"):
         ComfortLimits(2.0, -1.0)
+
+
+def test_speed_limit_constraint_holds_the_limit(car, car_pi):
+    limit = Profile((0.0, 150.0), (200 * KMH, 90 * KMH))  # a 90 km/h zone from 150 m on
+    case = DrivingCase(25.0, Profile.constant(100 * KMH), speed0=100 * KMH, speed_limit=limit)
+    limited = run_closed_loop(car, _mpc(car, car_pi, solver="sqp", speed_limit=True), case)
+    free = run_closed_loop(car, _mpc(car, car_pi, solver="sqp"), case)
+    in_zone = limited.s > 250.0  # well inside the zone
+    assert np.max(limited.v[in_zone]) < 90 * KMH + 0.2
+    assert np.min(free.v[free.s > 250.0]) > 99 * KMH  # without the constraint it ignores the zone
+    # it slows down before the zone starts: the limit is previewed along the horizon
+    assert np.interp(150.0, limited.s, limited.v) < 90 * KMH + 0.5
+
+
+def test_energy_term_trades_tracking_for_fuel(car, car_pi):
+    case = DrivingCase(50.0, Profile.constant(80 * KMH), grade=HILL, speed0=80 * KMH)
+    plain = run_closed_loop(car, _mpc(car, car_pi, solver="sqp"), case)
+    frugal = run_closed_loop(car, _mpc(car, car_pi, solver="sqp", w_fuel=2e4), case)
+    assert frugal.metrics["fuel_l_per_100km"] < plain.metrics["fuel_l_per_100km"]
+    assert frugal.metrics["rms_speed_error_mps"] > plain.metrics["rms_speed_error_mps"]
