@@ -68,6 +68,8 @@ OUTPUT_NAMES = (
 )
 STANDSTILL_SPEED = 0.05
 """Speed scale [m/s] over which rolling resistance and brake force fade in at standstill."""
+PREDICTION_SHIFT_WIDTH = 0.03
+"""Smallest width of a gear step in ``ode_predict``, as a share of its road speed."""
 TC_FIT_DEVIATION = 0.01
 """Largest deviation of the smoothed torque-converter curve from its table [-]."""
 
@@ -263,7 +265,7 @@ def build_vehicle(params: VehicleParams) -> VehicleModel:
         "predict",
         [x, u, d, schedule_throttle, engaged],
         ["x", "u", "d", "schedule_throttle", "engaged_gear"],
-        smooth_gear(params, x[1], schedule_throttle, engaged),
+        smooth_gear(params, x[1], schedule_throttle, engaged, PREDICTION_SHIFT_WIDTH),
     )
     model = VehicleModel(
         params, torque, converter, ode, outputs, ode_smooth, outputs_smooth, ode_predict, outputs_predict

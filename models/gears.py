@@ -64,7 +64,7 @@ def band_speeds(params: VehicleParams, throttle):
     return bands
 
 
-def smooth_gear(params: VehicleParams, speed, throttle, engaged_gear=None):
+def smooth_gear(params: VehicleParams, speed, throttle, engaged_gear=None, min_width: float = 0.0):
     """Smooth gear ratio and (fractional) gear number at a road speed and throttle.
 
     Parameters
@@ -78,6 +78,9 @@ def smooth_gear(params: VehicleParams, speed, throttle, engaged_gear=None):
         gear, as the discrete gearbox is: steps above it sit at their upshift speeds, steps
         below it at their downshift speeds, so the engaged gear is kept over its whole
         hysteresis range (use this form to predict the plant).
+    min_width : float
+        Smallest tanh width as a share of the step's speed: narrow hysteresis bands (the
+        truck's) otherwise give near-discontinuous ratios that Newton-type solvers stall on.
 
     Returns
     -------
@@ -94,7 +97,7 @@ def smooth_gear(params: VehicleParams, speed, throttle, engaged_gear=None):
             centre = 0.5 * (v_down + v_up)
         else:
             centre = ca.if_else(engaged_gear <= k, v_up, v_down)
-        width = (v_up - v_down) / BAND_SHARPNESS
+        width = ca.fmax((v_up - v_down) / BAND_SHARPNESS, min_width * 0.5 * (v_up + v_down))
         step = 0.5 * (1.0 + ca.tanh((speed - centre) / width))
         ratio = ratio + (ratios[k] - ratios[k - 1]) * step
         gear = gear + step

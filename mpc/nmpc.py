@@ -148,13 +148,12 @@ class SpeedTrackingOCP:
             "interval", [x, u, d, schedule], [xk, fuel], ["x", "u", "d", "schedule"], ["xf", "fuel_rate"]
         )
 
-        # parameters: x0 (2), u_prev (2), a_prev, payload, gear, v_ref (N+1), grade (N), wind (N), v_lim (N+1),
+        # parameters: x0 (2), u_prev (2), payload, gear, v_ref (N+1), grade (N), wind (N), v_lim (N+1),
         # schedule throttle (N): the throttle of the previous plan, at which the shift speeds are taken
         X = ca.SX.sym("X", 2, n + 1)
         U = ca.SX.sym("U", 2, n)
         x0 = ca.SX.sym("x0", 2)
         u_prev = ca.SX.sym("u_prev", 2)
-        a_prev = ca.SX.sym("a_prev")
         payload = ca.SX.sym("payload")
         gear = ca.SX.sym("gear")
         v_ref = ca.SX.sym("v_ref", n + 1)
@@ -171,13 +170,15 @@ class SpeedTrackingOCP:
         residuals = []  # least-squares part of the cost: sum of squares
         cost = 0  # the rest: linear terms
         g = [X[:, 0] - x0]
-        accel_before = a_prev
+        accel_before = None
         for k in range(n):
             dk = ca.vertcat(grade[k], wind[k], payload)
             xf, fuel_k = self.interval(X[:, k], U[:, k], dk, ca.vertcat(schedule_throttle[k], gear))
             g.append(X[:, k + 1] - xf)
             accel = (X[0, k + 1] - X[0, k]) / ts
-            jerk = (accel - accel_before) / ts
+            # jerk within the plan only: tying it to the measured acceleration would make the
+            # MPC keep braking after a deceleration it did not command (a gear-shift interruption)
+            jerk = 0.0 if accel_before is None else (accel - accel_before) / ts
             accel_before = accel
             previous = u_prev if k == 0 else U[:, k - 1]
             residuals += [
@@ -197,7 +198,7 @@ class SpeedTrackingOCP:
         cost += ca.sumsqr(residual)
         self.n_x, self.n_u = 2 * (n + 1), 2 * n
         w = ca.vertcat(ca.vec(X), ca.vec(U))
-        p = ca.vertcat(x0, u_prev, a_prev, payload, gear, v_ref, grade, wind, v_lim, schedule_throttle)
+        p = ca.vertcat(x0, u_prev, payload, gear, v_ref, grade, wind, v_lim, schedule_throttle)
         self.n_w, self.n_p = w.numel(), p.numel()
         # speed >= 0, inputs in [0, 1]; no bounds on the load: its dynamics keep it in [0, 1],
         # and redundant bounds that touch at full throttle make the QPs degenerate
@@ -254,7 +255,7 @@ class SpeedTrackingOCP:
         }
         return ca.nlpsol("mpc", "sqpmethod", self.nlp, opts)
 
-    def parameters(self, x0, u_prev, a_prev, payload, gear, preview, schedule_throttle) -> np.ndarray:
+    def parameters(self, x0, u_prev, payload, gear, preview, schedule_throttle) -> np.ndarray:
         """The parameter vector for one solve (preview arrays trimmed to the horizon)."""
         n = self.settings.horizon
         grade = np.asarray(preview.grade[:n], dtype=float)
@@ -265,7 +266,7 @@ class SpeedTrackingOCP:
             [
                 x0,
                 u_prev,
-                [a_prev, payload, gear],
+                [payload, gear],
                 preview.speed_ref[: n + 1],
                 grade,
                 preview.headwind[:n],
@@ -327,9 +328,9 @@ class SpeedTrackingOCP:
 
     def _disturbances(self, params: np.ndarray):
         n = self.settings.horizon
-        payload, gear = params[5], params[6]
-        grade = params[7 + n + 1 : 7 + 2 * n + 1]
-        wind = params[7 + 2 * n + 1 : 7 + 3 * n + 1]
+        payload, gear = params[4], params[5]
+        grade = params[6 + n + 1 : 6 + 2 * n + 1]
+        wind = params[6 + 2 * n + 1 : 6 + 3 * n + 1]
         schedule = params[-n:]
         return grade, wind, payload, gear, schedule
 
@@ -357,7 +358,6 @@ class MPCController(Controller):
     def reset(self) -> None:
         self.last: MPCSolution | None = None
         self.plan_age = 0
-        self.previous_speed: float | None = None
         self.fallback_pi.reset()
         self.failures = 0
 
@@ -375,9 +375,6 @@ class MPCController(Controller):
     def step(self, observation: Observation) -> Command:
         start = time.perf_counter()
         x0 = np.asarray(observation.state[1:3], dtype=float)
-        ts = self.sample_time
-        a_prev = 0.0 if self.previous_speed is None else (observation.speed - self.previous_speed) / ts
-        self.previous_speed = observation.speed
         n = self.settings.horizon
         if self.last is not None and self.last.success:
             schedule = np.concatenate([self.last.inputs[0, 1:], self.last.inputs[0, -1:]])
@@ -386,7 +383,6 @@ class MPCController(Controller):
         params = self.ocp.parameters(
             x0,
             np.asarray(observation.previous, dtype=float),
-            a_prev,
             observation.payload,
             observation.gear,
             observation.preview,

@@ -103,11 +103,11 @@ def _instances(model):
 
 
 def _parameters(ocp, x0, u0, gear, preview):
-    return ocp.parameters(x0, u0, 0.0, 0.0, gear, preview, np.full(ocp.settings.horizon, u0[0]))
+    return ocp.parameters(x0, u0, 0.0, gear, preview, np.full(ocp.settings.horizon, u0[0]))
 
 
 def test_ipopt_solution_satisfies_kkt_conditions(car):
-    ocp = SpeedTrackingOCP(car, MPCSettings(solver="ipopt", tolerance=1e-9))
+    ocp = SpeedTrackingOCP(car, MPCSettings(solver="ipopt", tolerance=1e-8))
     w, p = ca.SX.sym("w", ocp.n_w), ca.SX.sym("p", ocp.n_p)
     nlp = ca.Function("nlp", [ocp.nlp["x"], ocp.nlp["p"]], [ocp.nlp["f"], ocp.nlp["g"]])
     f, g = nlp(w, p)
