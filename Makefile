@@ -12,9 +12,9 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e '.[test]'
 	touch $(STAMP)
 
-## demo: the main job (until the controllers land: the open-loop validation)
+## demo: the main job, MPC vs PI vs LPF over the bundled scenarios (results/compare)
 demo: $(STAMP)
-	$(VENV)/bin/speedmpc validate
+	$(VENV)/bin/speedmpc compare
 
 ## test: the default test suite (slow studies and benchmarks excluded)
 test: $(STAMP)

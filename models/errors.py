@@ -48,3 +48,10 @@ class VehicleFileError(InputFileError):
 
     def __init__(self, path, field: str, value, allowed: str):
         super().__init__(path, field, value, allowed, kind="vehicle file")
+
+
+class ScenarioFileError(InputFileError):
+    """A scenario or study file is malformed or inconsistent."""
+
+    def __init__(self, path, field: str, value, allowed: str):
+        super().__init__(path, field, value, allowed, kind="scenario file")

@@ -19,6 +19,7 @@ Gears below ``launch.start_gear`` are never selected: the vehicle starts and sto
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import casadi as ca
@@ -26,6 +27,8 @@ import numpy as np
 
 from models.params import VehicleParams
 
+UPSHIFT_RESERVE = 1.3
+"""Power reserve the next gear must offer before the gearbox upshifts (anti-hunting)."""
 BAND_SHARPNESS = 8.0
 """Hysteresis band width / tanh width of the smooth gear logic."""
 
@@ -124,11 +127,18 @@ class Gearbox:
         Initial gear (1-based).
     fixed : bool
         Never shift (fixed-gear mode).
+    full_load : callable, optional
+        Full-load engine torque [N·m] at an engine speed [rad/s]. With it, an upshift is
+        made only if the next gear can deliver the engine power of the moment with
+        :data:`UPSHIFT_RESERVE` to spare without falling below its own downshift speed
+        (a transmission controller's anti-hunting rule: without it, a throttle that holds
+        speed in the lower gear just under the upshift line makes the gearbox hunt).
     """
 
     params: VehicleParams
     gear: int
     fixed: bool = False
+    full_load: Callable[[float], float] | None = None
     time_in_gear: float = np.inf
     shift_remaining: float = 0.0
 
@@ -157,10 +167,19 @@ class Gearbox:
             return
         up, down = shift_speeds(self.params, throttle)
         engine = gearbox_input_speed(self.params, speed, self.gear)
-        if engine > up and self.gear < self.params.n_gears:
+        if engine > up and self.gear < self.params.n_gears and self._next_gear_holds(speed, throttle, engine):
             self._shift(+1)
         elif engine < down and self.gear > self.params.launch.start_gear:
             self._shift(-1)
+
+    def _next_gear_holds(self, speed: float, throttle: float, engine: float) -> bool:
+        if self.full_load is None:
+            return True
+        after = gearbox_input_speed(self.params, speed, self.gear + 1)
+        power = throttle * self.full_load(engine) * engine
+        available = self.full_load(after) * after
+        needed = min(1.0, UPSHIFT_RESERVE * power / available) if available > 0 else 1.0
+        return after > shift_speeds(self.params, needed)[1]
 
     def _shift(self, direction: int) -> None:
         self.gear += direction

@@ -9,12 +9,92 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from pathlib import Path
 
 from models.errors import SpeedmpcError
 
 
 def _progress(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
+
+
+class ProgressBar:
+    """A one-line progress bar on stderr (redrawn in place on a terminal, every 10 % otherwise)."""
+
+    def __init__(self, prefix: str):
+        self.prefix = prefix
+        self.last = -1
+        self.tty = sys.stderr.isatty()
+
+    def __call__(self, label: str, done: int, total: int) -> None:
+        percent = int(100 * done / max(total, 1))
+        if percent == self.last or (not self.tty and percent % 10 and done != total):
+            return
+        self.last = percent
+        bar = "#" * (percent // 5) + "." * (20 - percent // 5)
+        end = "\n" if done == total or not self.tty else ""
+        print(f"\r{self.prefix} {label:4s} [{bar}] {percent:3d}%", end=end, file=sys.stderr, flush=True)
+        if done == total:
+            self.last = -1
+
+
+def _list(args) -> int:
+    from models.vehicle_file import bundled_vehicle_names, load_vehicle
+    from scenarios.scenario import bundled_scenario_names, load_scenario
+
+    print("Scenarios:")
+    for name in bundled_scenario_names():
+        print(f"  {name:28s} {load_scenario(name).description}")
+    print("Vehicles:")
+    for name in bundled_vehicle_names():
+        print(f"  {name:28s} {load_vehicle(name).description}")
+    return 0
+
+
+def _controllers(text: str | None) -> list[str] | None:
+    if text is None:
+        return None
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        raise SpeedmpcError("--controllers: give a comma-separated list such as mpc,pi,lpf")
+    return names
+
+
+def _run(args) -> int:
+    from mpc.report import write_run
+    from mpc.study import run_scenario
+    from scenarios.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    out = args.out or f"results/runs/{scenario.name}"
+    start = time.perf_counter()
+    results = run_scenario(scenario, _controllers(args.controllers), progress=ProgressBar(scenario.name))
+    paths = write_run(out, scenario, results)
+    print((Path(out) / "summary.md").read_text(encoding="utf-8"))
+    print(f"wrote {len(paths)} files to {out} in {time.perf_counter() - start:.1f} s")
+    return 0
+
+
+def _compare(args) -> int:
+    from mpc.report import write_compare, write_run
+    from mpc.study import run_scenario
+    from scenarios.scenario import bundled_scenario_names, load_scenario
+
+    names = args.scenarios.split(",") if args.scenarios else [
+        n for n in bundled_scenario_names() if load_scenario(n).kind == "closed_loop"]
+    scenarios = [load_scenario(n) for n in names]
+    start = time.perf_counter()
+    runs = []
+    for index, scenario in enumerate(scenarios, start=1):
+        results = run_scenario(scenario, _controllers(args.controllers),
+                               progress=ProgressBar(f"[{index}/{len(scenarios)}] {scenario.name}"))
+        write_run(Path(args.out) / scenario.name, scenario, results)
+        runs.append((scenario, results))
+    paths = write_compare(args.out, runs)
+    print((Path(args.out) / "compare.md").read_text(encoding="utf-8"))
+    print(f"wrote {len(paths)} comparison files and {len(runs)} scenario folders to {args.out} "
+          f"in {time.perf_counter() - start:.1f} s")
+    return 0
 
 
 def _validate(args) -> int:
@@ -55,6 +135,26 @@ def build_parser() -> argparse.ArgumentParser:
         description="Closed-loop vehicle speed-control studies on a CasADi longitudinal model.",
     )
     commands = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    listing = commands.add_parser("list", help="bundled scenarios and vehicles with their descriptions",
+                                  description="List the bundled scenarios and vehicles.")
+    listing.set_defaults(handler=_list)
+    run = commands.add_parser(
+        "run", help="run one scenario's controllers and write CSV, metrics, summary and figures",
+        description="Run a scenario (bundled name or path to a TOML file): its closed-loop controllers, or its "
+        "open-loop thesis runs, and write the outputs atomically.")
+    run.add_argument("scenario", help="bundled scenario name (see 'speedmpc list') or path to a scenario file")
+    run.add_argument("--controllers", metavar="LIST", help="comma-separated subset, e.g. mpc,pi (default: all)")
+    run.add_argument("--out", metavar="DIR", help="output folder (default: results/runs/<scenario>)")
+    run.set_defaults(handler=_run)
+    compare = commands.add_parser(
+        "compare", help="MPC vs PI vs LPF over the bundled closed-loop scenarios (the headline study)",
+        description="Run every bundled closed-loop scenario (car and truck) with MPC, PI and LPF and write one "
+        "folder per scenario plus a cross-scenario table and figure.")
+    compare.add_argument("--out", default="results/compare", metavar="DIR", help="output folder (default: %(default)s)")
+    compare.add_argument("--scenarios", metavar="LIST",
+                         help="comma-separated scenario names (default: all closed-loop)")
+    compare.add_argument("--controllers", metavar="LIST", help="comma-separated subset (default: all)")
+    compare.set_defaults(handler=_compare)
     validate = commands.add_parser(
         "validate",
         help="open-loop validation of the bundled car and truck against real-world figures",

@@ -29,7 +29,7 @@ class DrivingCase:
     duration : float
         Simulated time [s].
     speed_ref : Profile
-        Reference speed [m/s] over time [s].
+        Reference speed [m/s] over time [s], or over position [m] if ``ref_by_position``.
     grade : Profile
         Grade angle [rad] over position [m].
     wind : Profile
@@ -42,6 +42,8 @@ class DrivingCase:
         Limits the metrics count violations of.
     speed_limit : Profile or None
         Legal speed limit [m/s] over position [m], previewed to controllers.
+    ref_by_position : bool
+        The reference is a function of position (speed zones), not of time.
     """
 
     duration: float
@@ -52,13 +54,27 @@ class DrivingCase:
     speed0: float = 0.0
     comfort: ComfortLimits = field(default_factory=ComfortLimits.car)
     speed_limit: Profile | None = None
+    ref_by_position: bool = False
+
+    def reference(self, t: float, s: float) -> float:
+        """Reference speed [m/s] at time ``t`` and position ``s``."""
+        return float(self.speed_ref(s if self.ref_by_position else t))
 
     def preview(self, t: float, s: float, v: float, sample_time: float, horizon: int) -> Preview:
         """Reference, grade and wind at ``t + k Ts``; grade at positions reached following the reference."""
         times = t + sample_time * np.arange(horizon + 1)
-        ref = self.speed_ref(times)
-        speeds = np.concatenate([[v], ref[1:]])
-        positions = s + np.concatenate([[0.0], np.cumsum(0.5 * (speeds[:-1] + speeds[1:]) * sample_time)])
+        if self.ref_by_position:
+            # positions reached driving at the reference itself, starting at the measured speed
+            positions, ref, speed = np.empty(horizon + 1), np.empty(horizon + 1), v
+            positions[0], ref[0] = s, self.speed_ref(s)
+            for j in range(1, horizon + 1):
+                positions[j] = positions[j - 1] + speed * sample_time
+                ref[j] = self.speed_ref(positions[j])
+                speed = ref[j]
+        else:
+            ref = self.speed_ref(times)
+            speeds = np.concatenate([[v], ref[1:]])
+            positions = s + np.concatenate([[0.0], np.cumsum(0.5 * (speeds[:-1] + speeds[1:]) * sample_time)])
         limit = np.full(horizon + 1, np.inf) if self.speed_limit is None else np.asarray(self.speed_limit(positions))
         return Preview(
             np.asarray(ref, dtype=float), np.asarray(self.grade(positions)), np.asarray(self.wind(times)), limit
@@ -148,7 +164,7 @@ def run_closed_loop(
         raise ValueError(f"run_closed_loop: sample time {ts} s must be a whole multiple of plant_dt = {plant_dt} s")
     plant = Plant(model, plant_dt, method, case.grade, case.wind)
     x, gear = initial_state(model, case)
-    gearbox = Gearbox(model.params, gear)
+    gearbox = Gearbox(model.params, gear, full_load=model.full_load_torque)
     controller.reset()
     n = int(math.floor(case.duration / ts + 1e-9))
     rows = {

@@ -19,7 +19,7 @@ import numpy as np
 
 from models.dynamics import VehicleModel
 from models.gears import Gearbox
-from models.lpf import SumoCC, ThesisLPF, simulate_lpf
+from models.lpf import SumoCC, ThesisLPF, sumo_cc_step, thesis_lpf_step
 from mpc.closed_loop import ClosedLoopResult, DrivingCase, initial_state
 from mpc.metrics import compute_metrics
 from mpc.pi import ForceMap
@@ -28,26 +28,55 @@ INFEASIBLE_TOLERANCE = 0.01
 """Relative force shortfall beyond which a sample counts as infeasible for the vehicle."""
 
 
+def _trajectory(case: DrivingCase, settings: SumoCC | ThesisLPF):
+    """Step the LPF through the case; the desired speed may depend on the LPF's own position.
+
+    Same indexing as :func:`models.lpf.simulate_lpf`: step ``k`` reads the desired speed at
+    ``t[k]`` and ``s[k]``; SUMO's ``laneMaxV`` is the previous step's desired speed.
+    """
+    dt = settings.dt
+    n = int(np.floor(case.duration / dt + 1e-9))
+    t = np.arange(n + 1) * dt
+    v, a, s = np.zeros(n + 1), np.zeros(n + 1), np.zeros(n + 1)
+    v[0] = case.speed0
+    lane_max = getattr(settings, "lane_speed_limit", 0.0)
+    a_prev = 0.0
+    for k in range(n):
+        desired = case.reference(t[k], s[k])
+        if isinstance(settings, SumoCC):
+            v[k + 1], a[k] = sumo_cc_step(settings, v[k], a_prev, desired, lane_max)
+            lane_max = desired
+        else:
+            v[k + 1], a[k] = thesis_lpf_step(settings, v[k], a_prev, desired)
+        a_prev = a[k]
+        s[k + 1] = s[k] + 0.5 * (v[k] + v[k + 1]) * dt
+    a[n] = a[n - 1] if n else 0.0
+    return t, v, a, s
+
+
 def run_lpf(
     model: VehicleModel, case: DrivingCase, settings: SumoCC | ThesisLPF, name: str = "lpf"
 ) -> ClosedLoopResult:
     """The LPF's trajectory through ``case``, costed on ``model`` (see module docstring).
 
     For :class:`SumoCC` with speed checks the lane speed limit before the first step is
-    the case's initial reference (SUMO's CC has set the speed factor to it).
+    the case's initial reference (SUMO's CC has set the speed factor to it), or its highest
+    reference when the run starts from rest.
     """
     if isinstance(settings, SumoCC) and settings.speed_checks:
-        settings = settings.with_changes(lane_speed_limit=float(case.speed_ref(0.0)))
+        # the lane allows the case's reference speeds: its limit is the first positive one
+        # (the highest, when the run starts from rest)
+        first = case.reference(0.0, 0.0)
+        if first <= 0:
+            first = float(np.max(case.speed_ref(np.asarray(case.speed_ref.x))))
+        settings = settings.with_changes(lane_speed_limit=first)
     start = time.perf_counter()
-    lpf = simulate_lpf(settings, lambda t: float(case.speed_ref(t)), case.duration, speed0=case.speed0)
-    step_time = (time.perf_counter() - start) / max(len(lpf.a), 1)
-    t, v = lpf.t, lpf.v
-    a = np.append(lpf.a, lpf.a[-1] if len(lpf.a) else 0.0)
-    s = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(t))])
+    t, v, a, s = _trajectory(case, settings)
+    step_time = (time.perf_counter() - start) / max(len(t) - 1, 1)
     fmap = ForceMap(model)
     names = model.outputs.name_out()
     _, gear0 = initial_state(model, case)
-    gearbox = Gearbox(model.params, gear0)
+    gearbox = Gearbox(model.params, gear0, full_load=model.full_load_torque)
     n = len(t)
     series = {
         key: np.zeros(n) for key in ("throttle", "brake", "engine_speed", "engine_torque", "fuel_rate", "wheel_power")
@@ -78,7 +107,7 @@ def run_lpf(
         series["fuel_rate"][k] = float(out["fuel_rate"])
         series["wheel_power"][k] = needed * v[k]
         gears[k] = gear
-    v_ref = np.array([case.speed_ref(x) for x in t], dtype=float)
+    v_ref = np.array([case.reference(ti, si) for ti, si in zip(t, s)], dtype=float)
     dt = settings.dt
     full = {
         "t": t,

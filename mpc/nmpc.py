@@ -39,6 +39,8 @@ from mpc.controller import ComfortLimits, Command, Controller, Observation
 from mpc.pi import PIController, PISettings
 
 SOLVERS = ("ipopt", "sqp", "rti")
+REFERENCE_SHAPING = 0.9
+"""Share of the comfort limits the shaped reference accelerates and brakes with."""
 HESSIAN_REGULARISATION = 1e-4
 """Added to the Gauss-Newton Hessian's diagonal so that every QP is strictly convex."""
 
@@ -69,6 +71,10 @@ class MPCSettings:
     """Soft comfort acceleration, deceleration and jerk limits."""
     speed_limit: bool = False
     """Enforce the previewed speed limit as a soft constraint."""
+    shape_reference: bool = True
+    """Track the previewed reference rate-limited to the comfort limits (braking begins ahead of
+    a drop): the optimum then has small residuals, which the Gauss-Newton SQP needs to converge
+    fast; without it a reference step inside the horizon is tracked as a step."""
     grade_preview: bool = True
     """Use the previewed grade; if False the MPC assumes today's grade over the horizon."""
     solver: str = "ipopt"
@@ -90,16 +96,22 @@ class MPCSettings:
     def __post_init__(self):
         for name in ("sample_time", "w_speed", "tolerance", "dual_tolerance"):
             value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
+            if isinstance(value, bool) or not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
                 raise ValueError(f"MPCSettings: {name} = {value!r}: must be a positive number")
         for name in ("w_rate", "w_brake", "w_overlap", "w_fuel", "w_slack"):
             value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and value >= 0 and math.isfinite(value)):
+            if isinstance(value, bool) or not (isinstance(value, (int, float)) and value >= 0 and math.isfinite(value)):
                 raise ValueError(f"MPCSettings: {name} = {value!r}: must be a number >= 0")
-        for name in ("horizon", "substeps", "max_iter", "qp_max_iter"):
+        for name in ("horizon", "substeps", "max_iter", "qp_max_iter", "rti_iterations", "line_search_iterations"):
             value = getattr(self, name)
-            if not (isinstance(value, int) and value >= 1):
-                raise ValueError(f"MPCSettings: {name} = {value!r}: must be an integer >= 1")
+            low = 0 if name == "line_search_iterations" else 1
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise ValueError(f"MPCSettings: {name} = {value!r}: must be an integer >= {low}")
+        for name in ("speed_limit", "grade_preview", "shape_reference"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"MPCSettings: {name} = {getattr(self, name)!r}: must be true or false")
+        if not isinstance(self.comfort, ComfortLimits):
+            raise ValueError(f"MPCSettings: comfort = {self.comfort!r}: must be a ComfortLimits")
         if self.solver not in SOLVERS:
             raise ValueError(f"MPCSettings: solver = {self.solver!r}: must be one of {list(SOLVERS)}")
 
@@ -115,6 +127,25 @@ class MPCSolution:
     iterations: int
     solve_time: float
     raw: dict = field(default_factory=dict, repr=False)
+
+
+def shape_reference(speed: float, reference: np.ndarray, sample_time: float, accel: float,
+                    decel: float) -> np.ndarray:
+    """Rate-limit a previewed reference: reachable from ``speed`` and braking ahead of drops.
+
+    A backward pass lowers each sample so that later drops are reached with at most
+    ``decel``; a forward pass from the measured speed then limits acceleration to ``accel``
+    and deceleration to ``decel`` per ``sample_time``. Non-finite input is returned unchanged.
+    """
+    shaped = np.array(reference, dtype=float)
+    if not (np.all(np.isfinite(shaped)) and np.isfinite(speed)):
+        return shaped  # left for the controller's input check to reject
+    for k in range(len(shaped) - 2, -1, -1):
+        shaped[k] = min(shaped[k], shaped[k + 1] + decel * sample_time)
+    shaped[0] = speed
+    for k in range(1, len(shaped)):
+        shaped[k] = min(max(shaped[k], shaped[k - 1] - decel * sample_time), shaped[k - 1] + accel * sample_time)
+    return shaped
 
 
 class SpeedTrackingOCP:
@@ -262,12 +293,18 @@ class SpeedTrackingOCP:
         if not self.settings.grade_preview:
             grade = np.full(n, grade[0])
         limit = np.full(n + 1, np.inf) if preview.speed_limit is None else np.asarray(preview.speed_limit)[: n + 1]
+        reference = np.asarray(preview.speed_ref[: n + 1], dtype=float)
+        if self.settings.shape_reference:
+            c = self.settings.comfort
+            reference = shape_reference(x0[0], np.minimum(reference, limit) if self.settings.speed_limit else reference,
+                                        self.settings.sample_time, REFERENCE_SHAPING * c.accel,
+                                        REFERENCE_SHAPING * c.decel)
         return np.concatenate(
             [
                 x0,
                 u_prev,
                 [payload, gear],
-                preview.speed_ref[: n + 1],
+                reference,
                 grade,
                 preview.headwind[:n],
                 np.minimum(limit, 1e3),

@@ -53,11 +53,15 @@ class PISettings:
     def __post_init__(self):
         for name in ("kp", "ti", "sample_time"):
             value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
+            if isinstance(value, bool) or not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
                 raise ValueError(f"PISettings: {name} = {value!r}: must be a positive number")
+        for name in ("feedforward", "gain_schedule"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"PISettings: {name} = {getattr(self, name)!r}: must be true or false")
         if self.anti_windup not in ANTI_WINDUP:
             raise ValueError(f"PISettings: anti_windup = {self.anti_windup!r}: must be one of {list(ANTI_WINDUP)}")
-        if self.tracking_time is not None and not self.tracking_time > 0:
+        tt = self.tracking_time
+        if tt is not None and (isinstance(tt, bool) or not isinstance(tt, (int, float)) or not tt > 0):
             raise ValueError(f"PISettings: tracking_time = {self.tracking_time!r}: must be a positive number or None")
 
 

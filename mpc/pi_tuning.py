@@ -111,11 +111,13 @@ def tune_pi(
     pi_settings = PISettings(kp=kp, ti=ti, sample_time=sample_time, design_mass=m_eff, **settings)
     z = control.tf([1.0, 0.0], [1.0], sample_time)
     controller = kp * (1.0 + sample_time / ti / (z - 1.0))  # I_{k+1} = I_k + Ts kp/ti e_k, as PIController
-    plant_d = control.sample_system(control.ss2tf(plant), sample_time, method="zoh")
-    loop = controller * plant_d
     with warnings.catch_warnings():
-        # python-control announces when it switches to its frequency-response method for
-        # accuracy; the margins are what it returns either way
+        # scipy flags the tiny leading numerator coefficients of the state-space to transfer
+        # function conversion, and python-control announces when it switches to its
+        # frequency-response method for accuracy; the margins are what it returns either way
+        warnings.filterwarnings("ignore", message="Badly conditioned filter coefficients")
         warnings.filterwarnings("ignore", message="stability_margins: Falling back", category=UserWarning)
+        plant_d = control.sample_system(control.ss2tf(plant), sample_time, method="zoh")
+        loop = controller * plant_d
         gm, pm, _, wc = control.margin(loop)
     return PITuning(pi_settings, op, plant, loop, float(wc), float(pm), float(gm))

@@ -104,3 +104,23 @@ def test_smooth_logic_matches_discrete_ratio_away_from_shift_points(name, thrott
 def test_gearbox_rejects_an_impossible_gear(car):
     with pytest.raises(ValueError, match="gear = 9"):
         Gearbox(car.params, 9)
+
+
+def test_anti_hunting_upshift_needs_a_power_reserve_in_the_next_gear(truck):
+    params = truck.params
+    v = 80 / 3.6
+    # gear 11 just past its upshift line at the throttle that holds a 4 % grade
+    throttle = 0.37
+    up, _ = shift_speeds(params, throttle)
+    assert gearbox_input_speed(params, v, 11) > up
+    plain = Gearbox(params, 11)
+    plain.update(v, throttle, 1.0)
+    assert plain.gear == 12  # without the rule the schedule alone upshifts ...
+    guarded = Gearbox(params, 11, full_load=truck.full_load_torque)
+    guarded.update(v, throttle, 1.0)
+    assert guarded.gear == 11  # ... into a gear that would need a kick-down right away
+    # at full throttle past the upshift speed the next gear has the power: it shifts
+    fast = band_speeds(params, 1.0)[-2][1] * 1.01  # just above the 10 -> 11 upshift speed
+    full = Gearbox(params, 10, full_load=truck.full_load_torque)
+    full.update(fast, 1.0, 1.0)
+    assert full.gear == 11

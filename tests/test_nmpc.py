@@ -107,7 +107,7 @@ def _parameters(ocp, x0, u0, gear, preview):
 
 
 def test_ipopt_solution_satisfies_kkt_conditions(car):
-    ocp = SpeedTrackingOCP(car, MPCSettings(solver="ipopt", tolerance=1e-8))
+    ocp = SpeedTrackingOCP(car, MPCSettings(solver="ipopt", tolerance=1e-8, shape_reference=False))
     w, p = ca.SX.sym("w", ocp.n_w), ca.SX.sym("p", ocp.n_p)
     nlp = ca.Function("nlp", [ocp.nlp["x"], ocp.nlp["p"]], [ocp.nlp["f"], ocp.nlp["g"]])
     f, g = nlp(w, p)
@@ -129,8 +129,9 @@ def test_ipopt_solution_satisfies_kkt_conditions(car):
 
 
 def test_ipopt_and_sqp_give_the_same_commands(car):
-    ipopt = SpeedTrackingOCP(car, MPCSettings(solver="ipopt", tolerance=1e-10))
-    sqp = SpeedTrackingOCP(car, MPCSettings(solver="sqp", tolerance=1e-8, dual_tolerance=1e-6, max_iter=200))
+    ipopt = SpeedTrackingOCP(car, MPCSettings(solver="ipopt", tolerance=1e-10, shape_reference=False))
+    sqp = SpeedTrackingOCP(car, MPCSettings(solver="sqp", tolerance=1e-8, dual_tolerance=1e-6, max_iter=200,
+                                            shape_reference=False))
     for x0, u0, gear, preview in _instances(car):
         params = _parameters(ipopt, x0, u0, gear, preview)
         a = ipopt.solve(params, ipopt.initial_guess(params, x0, u0))

@@ -1,0 +1,182 @@
+"""Run scenarios: build the controllers a scenario names, run them, and compare scenarios.
+
+Controller tables of a scenario file map onto the controllers' settings:
+
+* ``[controllers.mpc]``: any :class:`mpc.nmpc.MPCSettings` field except ``sample_time`` and
+  ``comfort`` (both from the scenario);
+* ``[controllers.pi]``: ``crossover`` [rad/s], ``phase_margin`` [deg], ``tune_speed_kmh``
+  (operating point of the tuning, default the initial reference or 50 km/h) and the
+  :class:`mpc.pi.PISettings` options ``anti_windup``, ``tracking_time``, ``feedforward``,
+  ``gain_schedule``;
+* ``[controllers.lpf]``: ``model`` (``"sumo"``: SUMO's CC with the vType defaults of the
+  vehicle class, or ``"thesis"``) and that model's settings (e.g. ``tau_engine``,
+  ``speed_checks``).
+
+All controllers of a closed-loop scenario use its sample time and comfort limits; the MPC's
+fallback is a PI tuned like the scenario's PI.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+
+from models.constants import KMH
+from models.dynamics import VehicleModel, build_vehicle
+from models.errors import ScenarioFileError
+from models.lpf import SumoCC, ThesisLPF, simulate_lpf
+from models.simulate import SimulationResult, simulate
+from models.trim import cruise_point
+from mpc.closed_loop import DrivingCase, run_closed_loop
+from mpc.controller import ComfortLimits
+from mpc.lpf_baseline import run_lpf
+from mpc.nmpc import MPCController, MPCSettings
+from mpc.pi import PIController, PISettings
+from mpc.pi_tuning import tune_pi
+from scenarios.scenario import CONTROLLERS, Scenario
+
+_PI_TUNING_KEYS = {"crossover", "phase_margin", "tune_speed_kmh"}
+_PI_OPTION_KEYS = {"anti_windup", "tracking_time", "feedforward", "gain_schedule"}
+
+
+def driving_case(scenario: Scenario) -> DrivingCase:
+    """The closed-loop case of a scenario."""
+    accel, decel, jerk = scenario.comfort
+    return DrivingCase(
+        duration=scenario.duration, speed_ref=scenario.speed_ref, grade=scenario.grade, wind=scenario.wind,
+        payload=scenario.payload, speed0=scenario.speed0, comfort=ComfortLimits(accel, decel, jerk),
+        speed_limit=scenario.speed_limit, ref_by_position=scenario.ref_by_position,
+    )
+
+
+def _settings(scenario: Scenario, name: str, cls, table: dict, fixed: dict, extra_keys=frozenset()):
+    """Build a settings dataclass from a controller table; errors name the scenario field."""
+    allowed = {f.name for f in dataclasses.fields(cls)} - set(fixed)
+    for key, value in table.items():
+        if key not in allowed | set(extra_keys):
+            raise ScenarioFileError(scenario.path, f"controllers.{name}.{key}", value,
+                                    f"unknown setting; allowed: {sorted(allowed | set(extra_keys))}")
+    try:
+        return cls(**{k: v for k, v in table.items() if k in allowed}, **fixed)
+    except (TypeError, ValueError) as exc:
+        raise _setting_error(scenario, name, table, exc) from None
+
+
+def _setting_error(scenario: Scenario, name: str, table: dict, exc: Exception) -> ScenarioFileError:
+    """A settings error as a scenario error naming ``controllers.<name>.<field>`` where it can."""
+    message = str(exc)
+    for key, value in table.items():
+        if f": {key} = " in message:
+            return ScenarioFileError(scenario.path, f"controllers.{name}.{key}", value, message.split(": ", 2)[-1])
+    return ScenarioFileError(scenario.path, f"controllers.{name}", table, message)
+
+
+def _pi_settings(scenario: Scenario, model: VehicleModel, table: dict, comfort: ComfortLimits) -> PISettings:
+    for key, value in table.items():
+        if key not in _PI_TUNING_KEYS | _PI_OPTION_KEYS:
+            raise ScenarioFileError(scenario.path, f"controllers.pi.{key}", value,
+                                    f"unknown setting; allowed: {sorted(_PI_TUNING_KEYS | _PI_OPTION_KEYS)}")
+    for key in ("crossover", "phase_margin", "tune_speed_kmh"):
+        value = table.get(key, 1.0)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+            raise ScenarioFileError(scenario.path, f"controllers.pi.{key}", value, "must be a positive number")
+    initial = scenario.speed_ref(0.0) if scenario.speed_ref is not None else 0.0
+    speed = table.get("tune_speed_kmh", max(initial / KMH, 50.0)) * KMH
+    options = {k: v for k, v in table.items() if k in _PI_OPTION_KEYS}
+    try:
+        return tune_pi(model, speed, table.get("crossover", 0.5), table.get("phase_margin", 60.0),
+                       scenario.sample_time, comfort=comfort, **options).settings
+    except (TypeError, ValueError) as exc:
+        raise _setting_error(scenario, "pi", table, exc) from None
+
+
+def lpf_settings(scenario: Scenario, table: dict) -> SumoCC | ThesisLPF:
+    """The LPF settings of a scenario's ``[controllers.lpf]`` table."""
+    table = dict(table)
+    model = table.pop("model", "sumo")
+    if model not in ("sumo", "thesis"):
+        raise ScenarioFileError(scenario.path, "controllers.lpf.model", model, "must be 'sumo' or 'thesis'")
+    if model == "sumo":
+        base = SumoCC.truck() if scenario.heavy else SumoCC.passenger()
+    else:
+        base = ThesisLPF.truck() if scenario.heavy else ThesisLPF.car()
+    allowed = {f.name for f in dataclasses.fields(base)}
+    for key, value in table.items():
+        if key not in allowed:
+            raise ScenarioFileError(scenario.path, f"controllers.lpf.{key}", value,
+                                    f"unknown setting for model '{model}'; allowed: {sorted(allowed)}")
+    try:
+        return base.with_changes(**table)
+    except (TypeError, ValueError) as exc:
+        raise _setting_error(scenario, "lpf", table, exc) from None
+
+
+def run_scenario(scenario: Scenario, controllers: list[str] | None = None,
+                 progress: Callable[[str, int, int], None] | None = None) -> dict:
+    """Run a scenario's controllers (closed loop) or its open-loop runs.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    controllers : list of str, optional
+        Subset of the scenario's controllers to run (default: all it names).
+    progress : callable, optional
+        ``progress(label, done, total)`` during long runs.
+
+    Returns
+    -------
+    dict
+        Controller name to :class:`ClosedLoopResult`; for an open-loop scenario, run label
+        to ``(SimulationResult, LpfResult)``.
+    """
+    model = build_vehicle(scenario.vehicle)
+    if scenario.kind == "open_loop":
+        return _run_open_loop(scenario, model)
+    names = list(scenario.controllers) if controllers is None else controllers
+    for name in names:
+        if name not in CONTROLLERS:
+            raise ScenarioFileError(scenario.path, "controllers", name,
+                                    f"unknown controller; choose from {list(CONTROLLERS)}")
+        if name not in scenario.controllers:
+            raise ScenarioFileError(scenario.path, "controllers", name,
+                                    f"not configured in this scenario; it has {list(scenario.controllers)}")
+    case = driving_case(scenario)
+    results = {}
+    for name in names:
+        table = scenario.controllers[name]
+        report = (lambda done, total, label=name: progress(label, done, total)) if progress else None
+        if name == "lpf":
+            results[name] = run_lpf(model, case, lpf_settings(scenario, table))
+            continue
+        pi_table = scenario.controllers.get("pi", {})
+        if name == "pi":
+            controller = PIController(model, _pi_settings(scenario, model, table, case.comfort))
+        else:
+            fallback = _pi_settings(scenario, model, pi_table, case.comfort)
+            settings = _settings(scenario, "mpc", MPCSettings, table,
+                                 {"sample_time": scenario.sample_time, "comfort": case.comfort})
+            controller = MPCController(model, settings, fallback)
+        results[name] = run_closed_loop(model, controller, case, progress=report)
+    return results
+
+
+def _run_open_loop(scenario: Scenario, model: VehicleModel) -> dict[str, tuple[SimulationResult, object]]:
+    runs = scenario.open_loop
+    lpf = ThesisLPF.truck() if scenario.heavy else ThesisLPF.car()
+    results = {}
+    if not runs.ranges:
+        plant = simulate(model, scenario.duration, throttle=runs.throttle, load0=0.0)
+        results["full"] = (plant, simulate_lpf(lpf, runs.lpf_desired_speed, scenario.duration))
+        return results
+    for v_from, v_to in runs.ranges:
+        label = f"{v_from / KMH:g}-{v_to / KMH:g}"
+        if v_from > 0:
+            op = cruise_point(model, v_from)
+            gear, load = op.gear, op.load
+        else:
+            gear, load = model.params.launch.start_gear, 0.0
+        plant = simulate(model, scenario.duration, throttle=runs.throttle, speed0=v_from, load0=load, gear0=gear,
+                         stop_speed=v_to)
+        results[label] = (plant, simulate_lpf(lpf, v_to, scenario.duration, speed0=v_from))
+    return results
