@@ -264,8 +264,9 @@ def simulate(
     if fixed_gear is not None:
         gearbox = Gearbox(p, fixed_gear, fixed=True)
     else:
-        gearbox = Gearbox(p, gear0 if gear0 is not None else schedule_gear(p, speed0, u0),
-                          full_load=model.full_load_torque)
+        gearbox = Gearbox(
+            p, gear0 if gear0 is not None else schedule_gear(p, speed0, u0), full_load=model.full_load_torque
+        )
     n = int(math.ceil(duration / dt - 1e-9))
     xs = np.zeros((n + 1, 3))
     us = np.zeros((n + 1, 2))

@@ -45,8 +45,9 @@ def acceleration(
     return float(xdot[1])
 
 
-def cruise_point(model: VehicleModel, speed: float, grade: float = 0.0, headwind: float = 0.0,
-                 payload: float = 0.0) -> OperatingPoint:
+def cruise_point(
+    model: VehicleModel, speed: float, grade: float = 0.0, headwind: float = 0.0, payload: float = 0.0
+) -> OperatingPoint:
     """Throttle and gear that hold ``speed`` [m/s] steady, the gear being the schedule's.
 
     The settled throttle depends on the gear and the shift speeds on the throttle; the gear

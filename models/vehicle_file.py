@@ -25,7 +25,7 @@ from importlib import resources
 from pathlib import Path
 
 from models.constants import RPM
-from models.errors import VehicleFileError
+from models.errors import InputFileError, VehicleFileError
 from models.params import (
     Body,
     Brakes,
@@ -219,15 +219,19 @@ def load_vehicle(name_or_path: str | Path) -> VehicleParams:
     text_path = str(name_or_path)
     is_path = text_path.endswith(".toml") or "/" in text_path or Path(text_path).exists()
     path = Path(text_path) if is_path else bundled_vehicle_path(text_path)
+    return parse_vehicle(read_toml(path, VehicleFileError), path)
+
+
+def read_toml(path: Path, error: type[InputFileError]) -> dict:
+    """Parse a TOML file; a missing, unreadable or malformed file raises ``error`` naming it."""
     try:
-        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+        return tomllib.loads(Path(path).read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise VehicleFileError(path, "", None, "file not found") from None
+        raise error(path, "", None, "file not found") from None
     except (OSError, UnicodeDecodeError) as exc:
-        raise VehicleFileError(path, "", None, f"cannot be read ({exc})") from None
+        raise error(path, "", None, f"cannot be read ({exc})") from None
     except tomllib.TOMLDecodeError as exc:
-        raise VehicleFileError(path, "", None, f"is not valid TOML ({exc})") from None
-    return parse_vehicle(raw, path)
+        raise error(path, "", None, f"is not valid TOML ({exc})") from None
 
 
 def parse_vehicle(raw: dict, path: str | Path = "<memory>") -> VehicleParams:

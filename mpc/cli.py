@@ -80,20 +80,28 @@ def _compare(args) -> int:
     from mpc.study import run_scenario
     from scenarios.scenario import bundled_scenario_names, load_scenario
 
-    names = args.scenarios.split(",") if args.scenarios else [
-        n for n in bundled_scenario_names() if load_scenario(n).kind == "closed_loop"]
+    names = (
+        args.scenarios.split(",")
+        if args.scenarios
+        else [n for n in bundled_scenario_names() if load_scenario(n).kind == "closed_loop"]
+    )
     scenarios = [load_scenario(n) for n in names]
     start = time.perf_counter()
     runs = []
     for index, scenario in enumerate(scenarios, start=1):
-        results = run_scenario(scenario, _controllers(args.controllers),
-                               progress=ProgressBar(f"[{index}/{len(scenarios)}] {scenario.name}"))
+        results = run_scenario(
+            scenario,
+            _controllers(args.controllers),
+            progress=ProgressBar(f"[{index}/{len(scenarios)}] {scenario.name}"),
+        )
         write_run(Path(args.out) / scenario.name, scenario, results)
         runs.append((scenario, results))
     paths = write_compare(args.out, runs)
     print((Path(args.out) / "compare.md").read_text(encoding="utf-8"))
-    print(f"wrote {len(paths)} comparison files and {len(runs)} scenario folders to {args.out} "
-          f"in {time.perf_counter() - start:.1f} s")
+    print(
+        f"wrote {len(paths)} comparison files and {len(runs)} scenario folders to {args.out} "
+        f"in {time.perf_counter() - start:.1f} s"
+    )
     return 0
 
 
@@ -135,24 +143,32 @@ def build_parser() -> argparse.ArgumentParser:
         description="Closed-loop vehicle speed-control studies on a CasADi longitudinal model.",
     )
     commands = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    listing = commands.add_parser("list", help="bundled scenarios and vehicles with their descriptions",
-                                  description="List the bundled scenarios and vehicles.")
+    listing = commands.add_parser(
+        "list",
+        help="bundled scenarios and vehicles with their descriptions",
+        description="List the bundled scenarios and vehicles.",
+    )
     listing.set_defaults(handler=_list)
     run = commands.add_parser(
-        "run", help="run one scenario's controllers and write CSV, metrics, summary and figures",
+        "run",
+        help="run one scenario's controllers and write CSV, metrics, summary and figures",
         description="Run a scenario (bundled name or path to a TOML file): its closed-loop controllers, or its "
-        "open-loop thesis runs, and write the outputs atomically.")
+        "open-loop thesis runs, and write the outputs atomically.",
+    )
     run.add_argument("scenario", help="bundled scenario name (see 'speedmpc list') or path to a scenario file")
     run.add_argument("--controllers", metavar="LIST", help="comma-separated subset, e.g. mpc,pi (default: all)")
     run.add_argument("--out", metavar="DIR", help="output folder (default: results/runs/<scenario>)")
     run.set_defaults(handler=_run)
     compare = commands.add_parser(
-        "compare", help="MPC vs PI vs LPF over the bundled closed-loop scenarios (the headline study)",
+        "compare",
+        help="MPC vs PI vs LPF over the bundled closed-loop scenarios (the headline study)",
         description="Run every bundled closed-loop scenario (car and truck) with MPC, PI and LPF and write one "
-        "folder per scenario plus a cross-scenario table and figure.")
+        "folder per scenario plus a cross-scenario table and figure.",
+    )
     compare.add_argument("--out", default="results/compare", metavar="DIR", help="output folder (default: %(default)s)")
-    compare.add_argument("--scenarios", metavar="LIST",
-                         help="comma-separated scenario names (default: all closed-loop)")
+    compare.add_argument(
+        "--scenarios", metavar="LIST", help="comma-separated scenario names (default: all closed-loop)"
+    )
     compare.add_argument("--controllers", metavar="LIST", help="comma-separated subset (default: all)")
     compare.set_defaults(handler=_compare)
     validate = commands.add_parser(

@@ -38,6 +38,8 @@ class DrivingCase:
         Extra mass [kg].
     speed0 : float
         Initial speed [m/s]; the run starts in a settled cruise at it (or at rest).
+    position0 : float
+        Initial position [m] along the road (grade, zones and limits are by position).
     comfort : ComfortLimits
         Limits the metrics count violations of.
     speed_limit : Profile or None
@@ -55,6 +57,7 @@ class DrivingCase:
     comfort: ComfortLimits = field(default_factory=ComfortLimits.car)
     speed_limit: Profile | None = None
     ref_by_position: bool = False
+    position0: float = 0.0
 
     def reference(self, t: float, s: float) -> float:
         """Reference speed [m/s] at time ``t`` and position ``s``."""
@@ -124,12 +127,13 @@ class ClosedLoopResult:
 
 def initial_state(model: VehicleModel, case: DrivingCase) -> tuple[np.ndarray, int]:
     """Settled cruise at the case's initial speed (or rest in the start gear)."""
+    s0 = case.position0
     if case.speed0 > 0:
         op = cruise_point(
-            model, case.speed0, grade=float(case.grade(0.0)), headwind=float(case.wind(0.0)), payload=case.payload
+            model, case.speed0, grade=float(case.grade(s0)), headwind=float(case.wind(0.0)), payload=case.payload
         )
-        return np.array([0.0, case.speed0, op.load]), op.gear
-    return np.array([0.0, 0.0, 0.0]), model.params.launch.start_gear
+        return np.array([s0, case.speed0, op.load]), op.gear
+    return np.array([s0, 0.0, 0.0]), model.params.launch.start_gear
 
 
 def run_closed_loop(

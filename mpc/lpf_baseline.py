@@ -38,7 +38,7 @@ def _trajectory(case: DrivingCase, settings: SumoCC | ThesisLPF):
     n = int(np.floor(case.duration / dt + 1e-9))
     t = np.arange(n + 1) * dt
     v, a, s = np.zeros(n + 1), np.zeros(n + 1), np.zeros(n + 1)
-    v[0] = case.speed0
+    v[0], s[0] = case.speed0, case.position0
     lane_max = getattr(settings, "lane_speed_limit", 0.0)
     a_prev = 0.0
     for k in range(n):
@@ -66,7 +66,7 @@ def run_lpf(
     if isinstance(settings, SumoCC) and settings.speed_checks:
         # the lane allows the case's reference speeds: its limit is the first positive one
         # (the highest, when the run starts from rest)
-        first = case.reference(0.0, 0.0)
+        first = case.reference(0.0, case.position0)
         if first <= 0:
             first = float(np.max(case.speed_ref(np.asarray(case.speed_ref.x))))
         settings = settings.with_changes(lane_speed_limit=first)

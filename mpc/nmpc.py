@@ -129,8 +129,7 @@ class MPCSolution:
     raw: dict = field(default_factory=dict, repr=False)
 
 
-def shape_reference(speed: float, reference: np.ndarray, sample_time: float, accel: float,
-                    decel: float) -> np.ndarray:
+def shape_reference(speed: float, reference: np.ndarray, sample_time: float, accel: float, decel: float) -> np.ndarray:
     """Rate-limit a previewed reference: reachable from ``speed`` and braking ahead of drops.
 
     A backward pass lowers each sample so that later drops are reached with at most
@@ -243,10 +242,13 @@ class SpeedTrackingOCP:
         # fuel term's curvature are left out), so every QP is convex.
         lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", self.nlp["g"].numel())
         jac_r = ca.jacobian(residual, w)
-        self.gauss_newton = ca.Function("gauss_newton_hessian", [w, p, lam_f, lam_g],
-                                        [lam_f * (2 * ca.mtimes(jac_r.T, jac_r)
-                                                  + HESSIAN_REGULARISATION * ca.DM.eye(w.numel()))],
-                                        ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
+        self.gauss_newton = ca.Function(
+            "gauss_newton_hessian",
+            [w, p, lam_f, lam_g],
+            [lam_f * (2 * ca.mtimes(jac_r.T, jac_r) + HESSIAN_REGULARISATION * ca.DM.eye(w.numel()))],
+            ["x", "p", "lam_f", "lam_g"],
+            ["hess_gamma_x_x"],
+        )
         self.solver = self._build_solver()
 
     def _build_solver(self):
@@ -296,9 +298,13 @@ class SpeedTrackingOCP:
         reference = np.asarray(preview.speed_ref[: n + 1], dtype=float)
         if self.settings.shape_reference:
             c = self.settings.comfort
-            reference = shape_reference(x0[0], np.minimum(reference, limit) if self.settings.speed_limit else reference,
-                                        self.settings.sample_time, REFERENCE_SHAPING * c.accel,
-                                        REFERENCE_SHAPING * c.decel)
+            reference = shape_reference(
+                x0[0],
+                np.minimum(reference, limit) if self.settings.speed_limit else reference,
+                self.settings.sample_time,
+                REFERENCE_SHAPING * c.accel,
+                REFERENCE_SHAPING * c.decel,
+            )
         return np.concatenate(
             [
                 x0,

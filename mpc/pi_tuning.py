@@ -103,9 +103,11 @@ def tune_pi(
             f"(the plant alone leaves {phase_margin - math.degrees(lead_needed):.1f}°)"
         )
     if lead_needed <= -math.pi / 2:
-        raise ValueError(f"tune_pi: at {crossover} rad/s the plant alone leaves "
-                         f"{phase_margin - math.degrees(lead_needed):.1f}° of phase, more than {phase_margin}° + 90°: "
-                         "no PI has that phase margin there; request a higher crossover")
+        raise ValueError(
+            f"tune_pi: at {crossover} rad/s the plant alone leaves "
+            f"{phase_margin - math.degrees(lead_needed):.1f}° of phase, more than {phase_margin}° + 90°: "
+            "no PI has that phase margin there; request a higher crossover"
+        )
     ti = 1.0 / (crossover * math.tan(-lead_needed))
     kp = 1.0 / (abs(response) * abs(1.0 + 1.0 / (1j * crossover * ti)))
     pi_settings = PISettings(kp=kp, ti=ti, sample_time=sample_time, design_mass=m_eff, **settings)

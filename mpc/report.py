@@ -123,8 +123,9 @@ def run_figures(scenario: Scenario, results: dict[str, ClosedLoopResult]) -> dic
         "speed.png": _overlay(results, f"{name}: speed", "speed [km/h]", "v", 1 / KMH, reference),
         "acceleration.png": _overlay(results, f"{name}: acceleration", "acceleration [m/s²]", "a", extra=limits),
         "gear.png": _overlay(results, f"{name}: gear", "gear", "gear", step=True),
-        "engine_speed.png": _overlay(results, f"{name}: engine speed", "engine speed [rpm]", "engine_speed",
-                                     60 / (2 * math.pi)),
+        "engine_speed.png": _overlay(
+            results, f"{name}: engine speed", "engine speed [rpm]", "engine_speed", 60 / (2 * math.pi)
+        ),
     }
     fig = Figure(figsize=(8.0, 4.4), layout="constrained")
     top, bottom = fig.subplots(2, 1, sharex=True)
@@ -146,14 +147,29 @@ def run_figures(scenario: Scenario, results: dict[str, ClosedLoopResult]) -> dic
 def summary_markdown(scenario: Scenario, results: dict[str, ClosedLoopResult]) -> str:
     """``summary.md`` of a closed-loop run."""
     rows = metrics_rows(results)
-    main = ["controller", "rms_speed_error_mps", "max_speed_error_mps", "overshoot_mps", "rms_accel_mps2",
-            "rms_jerk_mps3", "comfort_violations", "energy_wheel_kwh", "fuel_l_per_100km", "solve_time_median_ms",
-            "solve_time_p99_ms", "fallbacks"]
+    main = [
+        "controller",
+        "rms_speed_error_mps",
+        "max_speed_error_mps",
+        "overshoot_mps",
+        "rms_accel_mps2",
+        "rms_jerk_mps3",
+        "comfort_violations",
+        "energy_wheel_kwh",
+        "fuel_l_per_100km",
+        "solve_time_median_ms",
+        "solve_time_p99_ms",
+        "fallbacks",
+    ]
     notes = [f"- `{name}`: {r.message}; status {r.status}" for name, r in results.items()]
-    return (f"# {scenario.name}\n\n{scenario.description}\n\nVehicle: {scenario.vehicle.name}; "
-            f"{scenario.duration:g} s at a sample time of {scenario.sample_time:g} s.\n\n"
-            + _markdown_metrics(rows, main) + "\nAll metrics are in `metrics.csv`; definitions in `mpc/metrics.py`.\n\n"
-            + "\n".join(notes) + "\n")
+    return (
+        f"# {scenario.name}\n\n{scenario.description}\n\nVehicle: {scenario.vehicle.name}; "
+        f"{scenario.duration:g} s at a sample time of {scenario.sample_time:g} s.\n\n"
+        + _markdown_metrics(rows, main)
+        + "\nAll metrics are in `metrics.csv`; definitions in `mpc/metrics.py`.\n\n"
+        + "\n".join(notes)
+        + "\n"
+    )
 
 
 def write_run(out_dir: str | Path, scenario: Scenario, results: dict) -> list[Path]:
@@ -163,11 +179,25 @@ def write_run(out_dir: str | Path, scenario: Scenario, results: dict) -> list[Pa
         return _write_open_loop(out, scenario, results)
     written = [write_text(out / f"{name}.csv", series_csv(r)) for name, r in results.items()]
     rows = metrics_rows(results)
-    written.append(write_text(out / "metrics.csv", _csv([[_fmt(row[c]) for c in row] for row in rows],
-                                                        ["controller", *METRIC_NAMES])))
-    written.append(write_text(out / "metrics.json", json.dumps(
-        {"scenario": scenario.name, "vehicle": scenario.vehicle.name,
-         "controllers": [{k: _json_safe(v) for k, v in row.items()} for row in rows]}, indent=2) + "\n"))
+    written.append(
+        write_text(
+            out / "metrics.csv", _csv([[_fmt(row[c]) for c in row] for row in rows], ["controller", *METRIC_NAMES])
+        )
+    )
+    written.append(
+        write_text(
+            out / "metrics.json",
+            json.dumps(
+                {
+                    "scenario": scenario.name,
+                    "vehicle": scenario.vehicle.name,
+                    "controllers": [{k: _json_safe(v) for k, v in row.items()} for row in rows],
+                },
+                indent=2,
+            )
+            + "\n",
+        )
+    )
     written.append(write_text(out / "summary.md", summary_markdown(scenario, results)))
     for file, fig in run_figures(scenario, results).items():
         written.append(save_figure(fig, out / file, dpi=110))
@@ -176,8 +206,12 @@ def write_run(out_dir: str | Path, scenario: Scenario, results: dict) -> list[Pa
 
 def _write_open_loop(out: Path, scenario: Scenario, results: dict) -> list[Path]:
     written = []
-    lines = [f"# {scenario.name}\n", f"{scenario.description}\n", "| run | plant time [s] | LPF time [s] |",
-             "|---|---|---|"]
+    lines = [
+        f"# {scenario.name}\n",
+        f"{scenario.description}\n",
+        "| run | plant time [s] | LPF time [s] |",
+        "|---|---|---|",
+    ]
     fig = Figure(figsize=(8.0, 5.0), layout="constrained")
     top, bottom = fig.subplots(2, 1, sharex=True)
     for label, (plant, lpf) in results.items():
@@ -211,8 +245,14 @@ def compare_rows(runs: list[tuple[Scenario, dict[str, ClosedLoopResult]]]) -> li
         for row in metrics_rows(results):
             statuses = results[row["controller"]].series["solver_status"]
             not_ok = int(np.count_nonzero(statuses != "ok"))
-            rows.append({"scenario": scenario.name, "vehicle": "truck" if scenario.heavy else "car", **row,
-                         "not_ok_samples": not_ok})
+            rows.append(
+                {
+                    "scenario": scenario.name,
+                    "vehicle": "truck" if scenario.heavy else "car",
+                    **row,
+                    "not_ok_samples": not_ok,
+                }
+            )
     return rows
 
 
@@ -226,10 +266,17 @@ def compare_figure(rows: list[dict]) -> Figure:
     x = np.arange(len(scenarios))
     for ax, (metric, label) in zip(axes, METRIC_LABELS.items()):
         for i, controller in enumerate(controllers):
-            values = [next((r[metric] for r in rows if r["scenario"] == s and r["controller"] == controller),
-                           math.nan) for s in scenarios]
-            ax.bar(x + (i - (len(controllers) - 1) / 2) * width, values, width, label=controller,
-                   color=COLORS.get(controller))
+            values = [
+                next((r[metric] for r in rows if r["scenario"] == s and r["controller"] == controller), math.nan)
+                for s in scenarios
+            ]
+            ax.bar(
+                x + (i - (len(controllers) - 1) / 2) * width,
+                values,
+                width,
+                label=controller,
+                color=COLORS.get(controller),
+            )
         ax.set_ylabel(label)
         ax.grid(True, axis="y", alpha=0.3)
         if metric == "solve_time_median_ms":
@@ -245,14 +292,26 @@ def write_compare(out_dir: str | Path, runs: list[tuple[Scenario, dict[str, Clos
     rows = compare_rows(runs)
     header = ["scenario", "vehicle", "controller", *METRIC_NAMES, "not_ok_samples"]
     written = [write_text(out / "compare.csv", _csv([[_fmt(r[c]) for c in header] for r in rows], header))]
-    columns = ["scenario", "controller", "rms_speed_error_mps", "max_speed_error_mps", "rms_jerk_mps3",
-               "comfort_violations", "fuel_l_per_100km", "solve_time_median_ms", "solve_time_p99_ms", "fallbacks",
-               "not_ok_samples"]
-    text = ("# MPC vs PI vs LPF across the bundled closed-loop scenarios\n\nWritten by `speedmpc compare`; "
-            "one folder per scenario holds its time series, metrics and figures. `not_ok_samples` counts samples "
-            "whose status was not `ok`: failed MPC solves (each replaced by a counted fallback) and, for the LPF, "
-            "samples at which the vehicle cannot deliver the LPF's trajectory (the LPF knows no vehicle forces).\n\n"
-            + _markdown_metrics(rows, columns))
+    columns = [
+        "scenario",
+        "controller",
+        "rms_speed_error_mps",
+        "max_speed_error_mps",
+        "rms_jerk_mps3",
+        "comfort_violations",
+        "fuel_l_per_100km",
+        "solve_time_median_ms",
+        "solve_time_p99_ms",
+        "fallbacks",
+        "not_ok_samples",
+    ]
+    text = (
+        "# MPC vs PI vs LPF across the bundled closed-loop scenarios\n\nWritten by `speedmpc compare`; "
+        "one folder per scenario holds its time series, metrics and figures. `not_ok_samples` counts samples "
+        "whose status was not `ok`: failed MPC solves (each replaced by a counted fallback) and, for the LPF, "
+        "samples at which the vehicle cannot deliver the LPF's trajectory (the LPF knows no vehicle forces).\n\n"
+        + _markdown_metrics(rows, columns)
+    )
     written.append(write_text(out / "compare.md", text))
     written.append(save_figure(compare_figure(rows), out / "compare.png", dpi=110))
     return written

@@ -44,9 +44,16 @@ def driving_case(scenario: Scenario) -> DrivingCase:
     """The closed-loop case of a scenario."""
     accel, decel, jerk = scenario.comfort
     return DrivingCase(
-        duration=scenario.duration, speed_ref=scenario.speed_ref, grade=scenario.grade, wind=scenario.wind,
-        payload=scenario.payload, speed0=scenario.speed0, comfort=ComfortLimits(accel, decel, jerk),
-        speed_limit=scenario.speed_limit, ref_by_position=scenario.ref_by_position,
+        duration=scenario.duration,
+        speed_ref=scenario.speed_ref,
+        grade=scenario.grade,
+        wind=scenario.wind,
+        payload=scenario.payload,
+        speed0=scenario.speed0,
+        position0=scenario.position0,
+        comfort=ComfortLimits(accel, decel, jerk),
+        speed_limit=scenario.speed_limit,
+        ref_by_position=scenario.ref_by_position,
     )
 
 
@@ -55,8 +62,12 @@ def _settings(scenario: Scenario, name: str, cls, table: dict, fixed: dict, extr
     allowed = {f.name for f in dataclasses.fields(cls)} - set(fixed)
     for key, value in table.items():
         if key not in allowed | set(extra_keys):
-            raise ScenarioFileError(scenario.path, f"controllers.{name}.{key}", value,
-                                    f"unknown setting; allowed: {sorted(allowed | set(extra_keys))}")
+            raise ScenarioFileError(
+                scenario.path,
+                f"controllers.{name}.{key}",
+                value,
+                f"unknown setting; allowed: {sorted(allowed | set(extra_keys))}",
+            )
     try:
         return cls(**{k: v for k, v in table.items() if k in allowed}, **fixed)
     except (TypeError, ValueError) as exc:
@@ -75,8 +86,12 @@ def _setting_error(scenario: Scenario, name: str, table: dict, exc: Exception) -
 def _pi_settings(scenario: Scenario, model: VehicleModel, table: dict, comfort: ComfortLimits) -> PISettings:
     for key, value in table.items():
         if key not in _PI_TUNING_KEYS | _PI_OPTION_KEYS:
-            raise ScenarioFileError(scenario.path, f"controllers.pi.{key}", value,
-                                    f"unknown setting; allowed: {sorted(_PI_TUNING_KEYS | _PI_OPTION_KEYS)}")
+            raise ScenarioFileError(
+                scenario.path,
+                f"controllers.pi.{key}",
+                value,
+                f"unknown setting; allowed: {sorted(_PI_TUNING_KEYS | _PI_OPTION_KEYS)}",
+            )
     for key in ("crossover", "phase_margin", "tune_speed_kmh"):
         value = table.get(key, 1.0)
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
@@ -85,8 +100,15 @@ def _pi_settings(scenario: Scenario, model: VehicleModel, table: dict, comfort: 
     speed = table.get("tune_speed_kmh", max(initial / KMH, 50.0)) * KMH
     options = {k: v for k, v in table.items() if k in _PI_OPTION_KEYS}
     try:
-        return tune_pi(model, speed, table.get("crossover", 0.5), table.get("phase_margin", 60.0),
-                       scenario.sample_time, comfort=comfort, **options).settings
+        return tune_pi(
+            model,
+            speed,
+            table.get("crossover", 0.5),
+            table.get("phase_margin", 60.0),
+            scenario.sample_time,
+            comfort=comfort,
+            **options,
+        ).settings
     except (TypeError, ValueError) as exc:
         raise _setting_error(scenario, "pi", table, exc) from None
 
@@ -104,16 +126,21 @@ def lpf_settings(scenario: Scenario, table: dict) -> SumoCC | ThesisLPF:
     allowed = {f.name for f in dataclasses.fields(base)}
     for key, value in table.items():
         if key not in allowed:
-            raise ScenarioFileError(scenario.path, f"controllers.lpf.{key}", value,
-                                    f"unknown setting for model '{model}'; allowed: {sorted(allowed)}")
+            raise ScenarioFileError(
+                scenario.path,
+                f"controllers.lpf.{key}",
+                value,
+                f"unknown setting for model '{model}'; allowed: {sorted(allowed)}",
+            )
     try:
         return base.with_changes(**table)
     except (TypeError, ValueError) as exc:
         raise _setting_error(scenario, "lpf", table, exc) from None
 
 
-def run_scenario(scenario: Scenario, controllers: list[str] | None = None,
-                 progress: Callable[[str, int, int], None] | None = None) -> dict:
+def run_scenario(
+    scenario: Scenario, controllers: list[str] | None = None, progress: Callable[[str, int, int], None] | None = None
+) -> dict:
     """Run a scenario's controllers (closed loop) or its open-loop runs.
 
     Parameters
@@ -136,11 +163,16 @@ def run_scenario(scenario: Scenario, controllers: list[str] | None = None,
     names = list(scenario.controllers) if controllers is None else controllers
     for name in names:
         if name not in CONTROLLERS:
-            raise ScenarioFileError(scenario.path, "controllers", name,
-                                    f"unknown controller; choose from {list(CONTROLLERS)}")
+            raise ScenarioFileError(
+                scenario.path, "controllers", name, f"unknown controller; choose from {list(CONTROLLERS)}"
+            )
         if name not in scenario.controllers:
-            raise ScenarioFileError(scenario.path, "controllers", name,
-                                    f"not configured in this scenario; it has {list(scenario.controllers)}")
+            raise ScenarioFileError(
+                scenario.path,
+                "controllers",
+                name,
+                f"not configured in this scenario; it has {list(scenario.controllers)}",
+            )
     case = driving_case(scenario)
     results = {}
     for name in names:
@@ -154,8 +186,9 @@ def run_scenario(scenario: Scenario, controllers: list[str] | None = None,
             controller = PIController(model, _pi_settings(scenario, model, table, case.comfort))
         else:
             fallback = _pi_settings(scenario, model, pi_table, case.comfort)
-            settings = _settings(scenario, "mpc", MPCSettings, table,
-                                 {"sample_time": scenario.sample_time, "comfort": case.comfort})
+            settings = _settings(
+                scenario, "mpc", MPCSettings, table, {"sample_time": scenario.sample_time, "comfort": case.comfort}
+            )
             controller = MPCController(model, settings, fallback)
         results[name] = run_closed_loop(model, controller, case, progress=report)
     return results
@@ -176,7 +209,8 @@ def _run_open_loop(scenario: Scenario, model: VehicleModel) -> dict[str, tuple[S
             gear, load = op.gear, op.load
         else:
             gear, load = model.params.launch.start_gear, 0.0
-        plant = simulate(model, scenario.duration, throttle=runs.throttle, speed0=v_from, load0=load, gear0=gear,
-                         stop_speed=v_to)
+        plant = simulate(
+            model, scenario.duration, throttle=runs.throttle, speed0=v_from, load0=load, gear0=gear, stop_speed=v_to
+        )
         results[label] = (plant, simulate_lpf(lpf, v_to, scenario.duration, speed0=v_from))
     return results

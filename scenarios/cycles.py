@@ -17,13 +17,59 @@ import numpy as np
 from models.constants import KMH
 from models.errors import InputFileError
 
-ECE15 = ((0, 0), (11, 0), (15, 15), (23, 15), (25, 10), (28, 0), (49, 0), (54, 15), (56, 15), (61, 32), (85, 32),
-         (93, 10), (96, 0), (117, 0), (122, 15), (124, 15), (133, 35), (135, 35), (143, 50), (155, 50), (163, 35),
-         (176, 35), (178, 35), (185, 10), (188, 0), (195, 0))
+ECE15 = (
+    (0, 0),
+    (11, 0),
+    (15, 15),
+    (23, 15),
+    (25, 10),
+    (28, 0),
+    (49, 0),
+    (54, 15),
+    (56, 15),
+    (61, 32),
+    (85, 32),
+    (93, 10),
+    (96, 0),
+    (117, 0),
+    (122, 15),
+    (124, 15),
+    (133, 35),
+    (135, 35),
+    (143, 50),
+    (155, 50),
+    (163, 35),
+    (176, 35),
+    (178, 35),
+    (185, 10),
+    (188, 0),
+    (195, 0),
+)
 """ECE-15 urban cycle breakpoints (time [s], speed [km/h])."""
-EUDC = ((0, 0), (20, 0), (25, 15), (27, 15), (36, 35), (38, 35), (46, 50), (48, 50), (61, 70), (111, 70), (119, 50),
-        (188, 50), (201, 70), (251, 70), (286, 100), (316, 100), (336, 120), (346, 120), (362, 80), (370, 50),
-        (380, 0), (400, 0))
+EUDC = (
+    (0, 0),
+    (20, 0),
+    (25, 15),
+    (27, 15),
+    (36, 35),
+    (38, 35),
+    (46, 50),
+    (48, 50),
+    (61, 70),
+    (111, 70),
+    (119, 50),
+    (188, 50),
+    (201, 70),
+    (251, 70),
+    (286, 100),
+    (316, 100),
+    (336, 120),
+    (346, 120),
+    (362, 80),
+    (370, 50),
+    (380, 0),
+    (400, 0),
+)
 """Extra-urban driving cycle breakpoints (time [s], speed [km/h])."""
 WLTC_CLASSES = ("class1", "class2", "class3a", "class3b")
 
@@ -112,8 +158,9 @@ def load_cycle_csv(path: str | Path) -> Cycle:
     header = [h.strip() for h in rows[0]]
     allowed = (["time_s", "speed_kmh"], ["time_s", "speed_kmh", "grade_pct"])
     if header not in allowed:
-        raise InputFileError(path, "header", ",".join(header), "must be time_s,speed_kmh or time_s,speed_kmh,grade_pct",
-                             "cycle file")
+        raise InputFileError(
+            path, "header", ",".join(header), "must be time_s,speed_kmh or time_s,speed_kmh,grade_pct", "cycle file"
+        )
     values = []
     for number, row in enumerate(rows[1:], start=2):
         if not row:
@@ -137,7 +184,8 @@ def load_cycle_csv(path: str | Path) -> Cycle:
     grade = None
     if data.shape[1] == 3:
         if np.any(np.abs(data[:, 2]) > 30):
-            raise InputFileError(path, "grade_pct", float(np.abs(data[:, 2]).max()), "must lie in [-30, 30] %",
-                                 "cycle file")
+            raise InputFileError(
+                path, "grade_pct", float(np.abs(data[:, 2]).max()), "must lie in [-30, 30] %", "cycle file"
+            )
         grade = np.arctan(data[:, 2] / 100.0)
     return Cycle(path.stem, data[:, 0] - data[0, 0], data[:, 1] * KMH, grade)

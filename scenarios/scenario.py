@@ -13,6 +13,7 @@ Example::
     duration = 90.0            # s
     sample_time = 0.2          # s
     initial_speed_kmh = 80.0
+    initial_position_m = 0.0   # along the road: grade, zones and limits are by position
 
     [reference]
     steps = [[0, 80], [10, 100], [50, 70]]      # [time s, speed km/h]
@@ -34,7 +35,6 @@ is allowed.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -45,7 +45,7 @@ from models.constants import KMH
 from models.errors import ScenarioFileError, VehicleFileError
 from models.params import VehicleParams
 from models.simulate import Profile
-from models.vehicle_file import bundled_vehicle_names, load_vehicle
+from models.vehicle_file import bundled_vehicle_names, load_vehicle, read_toml
 from scenarios.cycles import WLTC_CLASSES, Cycle, load_cycle_csv, nedc, wltc
 
 KINDS = ("closed_loop", "open_loop")
@@ -54,8 +54,23 @@ REFERENCE_TYPES = ("speed_kmh", "steps", "ramps", "zones", "cycle")
 HEAVY_VEHICLE_MASS = 3500.0
 """Vehicles heavier than this [kg] get SUMO's truck comfort limits by default."""
 MAX_DURATION = 7 * 86400.0
-_TOP = {"description", "vehicle", "kind", "duration", "sample_time", "initial_speed_kmh", "payload_kg", "reference",
-        "road", "wind", "speed_limit", "comfort", "controllers", "open_loop"}
+_TOP = {
+    "description",
+    "vehicle",
+    "kind",
+    "duration",
+    "sample_time",
+    "initial_speed_kmh",
+    "initial_position_m",
+    "payload_kg",
+    "reference",
+    "road",
+    "wind",
+    "speed_limit",
+    "comfort",
+    "controllers",
+    "open_loop",
+}
 
 
 @dataclass(frozen=True)
@@ -83,6 +98,7 @@ class Scenario:
     duration: float
     sample_time: float
     speed0: float
+    position0: float
     payload: float
     speed_ref: Profile | None
     ref_by_position: bool
@@ -126,15 +142,7 @@ def scenario_path(name_or_path: str | Path) -> Path:
 def load_scenario(name_or_path: str | Path) -> Scenario:
     """Load and validate a scenario by bundled name or path."""
     path = scenario_path(name_or_path)
-    try:
-        raw = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ScenarioFileError(path, "", None, "file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioFileError(path, "", None, f"cannot be read ({exc})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioFileError(path, "", None, f"is not valid TOML ({exc})") from None
-    return parse_scenario(raw, path)
+    return parse_scenario(read_toml(path, ScenarioFileError), path)
 
 
 class _Reader:
@@ -186,17 +194,18 @@ class _Reader:
             self.fail(dotted, value, f"must be one of {list(choices)}")
         return value
 
-    def pairs(self, table, dotted, x_name, y_name, x_low=-math.inf, y_low=-math.inf, y_high=math.inf,
-              increasing=True):
+    def pairs(self, table, dotted, x_name, y_name, x_low=-math.inf, y_low=-math.inf, y_high=math.inf, increasing=True):
         key = dotted.split(".")[-1]
         value = table.get(key)
         if not isinstance(value, list) or not value:
             self.fail(dotted, value, f"must be a non-empty list of [{x_name}, {y_name}] pairs")
         out = []
         for i, pair in enumerate(value):
-            if (not isinstance(pair, list) or len(pair) != 2
-                    or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
-                               for x in pair)):
+            if (
+                not isinstance(pair, list)
+                or len(pair) != 2
+                or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in pair)
+            ):
                 self.fail(f"{dotted}[{i}]", pair, f"must be a pair of finite numbers [{x_name}, {y_name}]")
             if pair[0] < x_low:
                 self.fail(f"{dotted}[{i}]", pair, f"{x_name} must be >= {x_low:g}")
@@ -260,6 +269,7 @@ def parse_scenario(raw: dict, path: str | Path = "<memory>") -> Scenario:
     if abs(round(sample_time / 0.01) * 0.01 - sample_time) > 1e-9:
         r.fail("sample_time", sample_time, "must be a multiple of the plant step 0.01 s")
     speed0 = r.number(raw, "initial_speed_kmh", 0.0, low=0.0, high=300.0) * KMH
+    position0 = r.number(raw, "initial_position_m", 0.0, low=0.0, high=1e7)
     payload = r.number(raw, "payload_kg", 0.0, low=0.0, high=100000.0)
 
     road = r.table(raw, "road", {"grade", "pieces"})
@@ -270,8 +280,9 @@ def parse_scenario(raw: dict, path: str | Path = "<memory>") -> Scenario:
         points = r.pairs(road, "road.grade", "distance m", "grade %", x_low=0.0, y_low=-30.0, y_high=30.0)
         grade = Profile(tuple(p[0] for p in points), tuple(math.atan(p[1] / 100) for p in points))
     elif "pieces" in road:
-        pieces = r.pairs(road, "road.pieces", "length m", "grade %", x_low=0.0, y_low=-30.0, y_high=30.0,
-                         increasing=False)
+        pieces = r.pairs(
+            road, "road.pieces", "length m", "grade %", x_low=0.0, y_low=-30.0, y_high=30.0, increasing=False
+        )
         if any(length <= 0 for length, _ in pieces):
             r.fail("road.pieces", [list(p) for p in pieces], "every length must be > 0 m")
         xs, ys, s = [], [], 0.0
@@ -293,8 +304,9 @@ def parse_scenario(raw: dict, path: str | Path = "<memory>") -> Scenario:
     limit_table = r.table(raw, "speed_limit", {"zones"})
     speed_limit = None
     if limit_table:
-        zones = r.pairs(limit_table, "speed_limit.zones", "distance m", "limit km/h", x_low=0.0, y_low=1.0,
-                        y_high=300.0)
+        zones = r.pairs(
+            limit_table, "speed_limit.zones", "distance m", "limit km/h", x_low=0.0, y_low=1.0, y_high=300.0
+        )
         speed_limit = _steps_profile([(s, v * KMH) for s, v in zones], eps=1.0)
 
     speed_ref, by_position, open_loop = None, False, None
@@ -311,11 +323,15 @@ def parse_scenario(raw: dict, path: str | Path = "<memory>") -> Scenario:
         if kind_of_ref == "speed_kmh":
             speed_ref = Profile.constant(r.number(ref, "reference.speed_kmh", low=0.0, high=300.0) * KMH)
         elif kind_of_ref in ("steps", "ramps"):
-            points = r.pairs(ref, f"reference.{kind_of_ref}", "time s", "speed km/h", x_low=0.0, y_low=0.0,
-                             y_high=300.0)
+            points = r.pairs(
+                ref, f"reference.{kind_of_ref}", "time s", "speed km/h", x_low=0.0, y_low=0.0, y_high=300.0
+            )
             si = [(t, v * KMH) for t, v in points]
-            speed_ref = _steps_profile(si) if kind_of_ref == "steps" else Profile(tuple(p[0] for p in si),
-                                                                                  tuple(p[1] for p in si))
+            speed_ref = (
+                _steps_profile(si)
+                if kind_of_ref == "steps"
+                else Profile(tuple(p[0] for p in si), tuple(p[1] for p in si))
+            )
         elif kind_of_ref == "zones":
             zones = r.pairs(ref, "reference.zones", "distance m", "speed km/h", x_low=0.0, y_low=1.0, y_high=300.0)
             speed_ref, by_position = _steps_profile([(s, v * KMH) for s, v in zones], eps=1.0), True
@@ -324,8 +340,8 @@ def parse_scenario(raw: dict, path: str | Path = "<memory>") -> Scenario:
             repeat = ref.get("repeat", 1)
             if isinstance(repeat, bool) or not isinstance(repeat, int) or not 1 <= repeat <= 1000:
                 r.fail("reference.repeat", repeat, "must be an integer in [1, 1000]")
-            times = np.concatenate([cycle.time[(1 if i else 0):] + i * cycle.duration for i in range(repeat)])
-            speeds = np.concatenate([cycle.speed[(1 if i else 0):] for i in range(repeat)])
+            times = np.concatenate([cycle.time[(1 if i else 0) :] + i * cycle.duration for i in range(repeat)])
+            speeds = np.concatenate([cycle.speed[(1 if i else 0) :] for i in range(repeat)])
             speed_ref = Profile(tuple(times), tuple(speeds))
             if cycle.grade is not None:
                 if "grade" in road or "pieces" in road:
@@ -340,8 +356,16 @@ def parse_scenario(raw: dict, path: str | Path = "<memory>") -> Scenario:
         throttle = r.number(runs, "open_loop.throttle", low=0.0, high=1.0, low_open=True)
         ranges = ()
         if "ranges_kmh" in runs:
-            pairs = r.pairs(runs, "open_loop.ranges_kmh", "from km/h", "to km/h", x_low=0.0, y_low=0.0,
-                            y_high=300.0, increasing=False)
+            pairs = r.pairs(
+                runs,
+                "open_loop.ranges_kmh",
+                "from km/h",
+                "to km/h",
+                x_low=0.0,
+                y_low=0.0,
+                y_high=300.0,
+                increasing=False,
+            )
             for i, (low, high) in enumerate(pairs):
                 if high <= low:
                     r.fail(f"open_loop.ranges_kmh[{i}]", [low, high], "'to' must exceed 'from'")
@@ -354,8 +378,10 @@ def parse_scenario(raw: dict, path: str | Path = "<memory>") -> Scenario:
     heavy = vehicle.body.mass > HEAVY_VEHICLE_MASS
     comfort_table = r.table(raw, "comfort", {"accel", "decel", "jerk"})
     defaults = (1.3, 4.0, 1.0) if heavy else (2.6, 4.5, 2.0)
-    comfort = tuple(r.number(comfort_table, f"comfort.{k}", d, low=0.0, high=15.0, low_open=True)
-                    for k, d in zip(("accel", "decel", "jerk"), defaults))
+    comfort = tuple(
+        r.number(comfort_table, f"comfort.{k}", d, low=0.0, high=15.0, low_open=True)
+        for k, d in zip(("accel", "decel", "jerk"), defaults)
+    )
 
     controllers_table = r.table(raw, "controllers", set(CONTROLLERS), required=kind == "closed_loop")
     controllers = {}
@@ -366,10 +392,25 @@ def parse_scenario(raw: dict, path: str | Path = "<memory>") -> Scenario:
     if kind == "closed_loop" and not controllers:
         r.fail("controllers", {}, f"must name at least one of {list(CONTROLLERS)}")
     return Scenario(
-        name=Path(str(path)).stem, description=description, path=str(path), vehicle=vehicle, kind=kind,
-        duration=duration, sample_time=sample_time, speed0=speed0, payload=payload, speed_ref=speed_ref,
-        ref_by_position=by_position, grade=grade, wind=wind, speed_limit=speed_limit, comfort=comfort,
-        controllers=controllers, open_loop=open_loop, raw=raw,
+        name=Path(str(path)).stem,
+        description=description,
+        path=str(path),
+        vehicle=vehicle,
+        kind=kind,
+        duration=duration,
+        sample_time=sample_time,
+        speed0=speed0,
+        position0=position0,
+        payload=payload,
+        speed_ref=speed_ref,
+        ref_by_position=by_position,
+        grade=grade,
+        wind=wind,
+        speed_limit=speed_limit,
+        comfort=comfort,
+        controllers=controllers,
+        open_loop=open_loop,
+        raw=raw,
     )
 
 

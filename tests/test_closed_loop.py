@@ -235,3 +235,18 @@ def test_controller_receives_the_case_preview(car):
         np.testing.assert_allclose(obs.preview.grade, np.interp(positions, [30.0, 31.0], [0.0, GRADE]), atol=1e-12)
         assert obs.preview.horizon == 6
         np.testing.assert_allclose(obs.preview.speed_ref, 20.0)
+
+
+def test_run_starts_at_the_initial_position(car):
+    from models.lpf import SumoCC
+    from mpc.lpf_baseline import run_lpf
+
+    grade = Profile((0.0, 400.0, 410.0), (0.0, 0.0, math.atan(0.04)))
+    case = DrivingCase(duration=2.0, speed_ref=Profile.constant(20.0), grade=grade, speed0=20.0, position0=500.0)
+    tuning = tune_pi(car, 20.0, 0.5, 60.0, 0.1)
+    r = run_closed_loop(car, PIController(car, tuning.settings), case)
+    assert r.s[0] == 500.0 and r.s[-1] > 535.0
+    # it starts in a settled cruise on the 4 % grade at that position, not on the flat start
+    assert abs(r.a[0]) < 1e-6
+    lpf = run_lpf(car, case, SumoCC.passenger())
+    assert lpf.series["s"][0] == 500.0
