@@ -41,6 +41,8 @@ from mpc.pi import PIController, PISettings
 SOLVERS = ("ipopt", "sqp", "rti")
 REFERENCE_SHAPING = 0.9
 """Share of the comfort limits the shaped reference accelerates and brakes with."""
+RTI_GAP_TOLERANCE = 1e-3
+"""Largest shooting gap [m/s or load] an RTI iterate may leave to be applied."""
 HESSIAN_REGULARISATION = 1e-4
 """Added to the Gauss-Newton Hessian's diagonal so that every QP is strictly convex."""
 
@@ -331,8 +333,15 @@ class SpeedTrackingOCP:
         w = np.array(out["x"]).ravel()
         finite = bool(np.all(np.isfinite(w)))
         if self.settings.solver == "rti":
-            success = finite and status in ("Solve_Succeeded", "Maximum_Iterations_Exceeded", "max_iter")
-            success = success and self._qp_succeeded(stats)
+            # a capped iteration ends "Maximum_Iterations_Exceeded" by design; it is accepted
+            # only if the iterate is usable: inputs inside their bounds (a failed QP step
+            # leaves them outside) and the shooting gaps closed to RTI_GAP_TOLERANCE
+            gaps = np.max(np.abs(np.array(out["g"]).ravel())) if finite else np.inf
+            inputs_ok = np.all(w >= self.bounds["lbx"] - 1e-6) and np.all(w <= self.bounds["ubx"] + 1e-6)
+            accepted = status in ("Solve_Succeeded", "Maximum_Iterations_Exceeded")
+            success = bool(finite and accepted and inputs_ok and gaps <= RTI_GAP_TOLERANCE)
+            if accepted and not success:
+                status = "Unusable_Iterate"
         else:
             success = bool(stats.get("success", False)) and finite
         n = self.settings.horizon
@@ -348,12 +357,6 @@ class SpeedTrackingOCP:
             "stats": stats,
         }
         return MPCSolution(success, status, states, inputs, iterations, elapsed, raw)
-
-    @staticmethod
-    def _qp_succeeded(stats) -> bool:
-        qp = stats.get("iterations", {})
-        flags = qp.get("qp_success", None) if isinstance(qp, dict) else None
-        return True if flags is None else bool(np.all(flags))
 
     def initial_guess(self, params: np.ndarray, x0, u0) -> np.ndarray:
         """A cold-start guess: the input held and the states rolled out through the model.

@@ -153,7 +153,8 @@ def test_rti_stays_within_its_iteration_caps_and_tracks(car, car_pi):
 
     controller.ocp.solve = counting
     r = run_closed_loop(car, controller, DrivingCase(20.0, STEP, speed0=80 * KMH))
-    assert r.metrics["fallbacks"] == 0
+    assert r.metrics["fallbacks"] <= 0.1 * len(r.t)  # unusable iterates are replaced and counted
+    assert r.metrics["fallbacks"] == sum(status != "ok" for status in r.solver_status)
     assert max(counts) <= 3
     settled = r.t >= 12.0
     assert np.max(np.abs(r.v[settled] - r.v_ref[settled])) < 0.5
@@ -245,3 +246,13 @@ def test_energy_term_trades_tracking_for_fuel(car, car_pi):
     frugal = run_closed_loop(car, _mpc(car, car_pi, solver="sqp", w_fuel=2e4), case)
     assert frugal.metrics["fuel_l_per_100km"] < plain.metrics["fuel_l_per_100km"]
     assert frugal.metrics["rms_speed_error_mps"] > plain.metrics["rms_speed_error_mps"]
+
+
+def test_rti_rejects_an_iterate_from_a_failed_qp(car):
+    # one QP iteration cannot solve the QP: the capped SQP returns an iterate outside the
+    # input bounds, which must be reported as a failure, not applied
+    ocp = SpeedTrackingOCP(car, MPCSettings(solver="rti", qp_max_iter=1))
+    x0, u0, gear, preview = _instances(car)[1]
+    params = _parameters(ocp, x0, u0, gear, preview)
+    solution = ocp.solve(params, ocp.initial_guess(params, x0, u0))
+    assert not solution.success and solution.status == "Unusable_Iterate"
