@@ -332,18 +332,20 @@ class SpeedTrackingOCP:
         status = str(stats.get("return_status", "unknown"))
         w = np.array(out["x"]).ravel()
         finite = bool(np.all(np.isfinite(w)))
+        # whatever the solver reports, an iterate is used only if it is finite and inside its
+        # bounds (a failed QP step inside an SQP can leave inputs outside them)
+        in_bounds = finite and np.all(w >= self.bounds["lbx"] - 1e-6) and np.all(w <= self.bounds["ubx"] + 1e-6)
         if self.settings.solver == "rti":
             # a capped iteration ends "Maximum_Iterations_Exceeded" by design; it is accepted
-            # only if the iterate is usable: inputs inside their bounds (a failed QP step
-            # leaves them outside) and the shooting gaps closed to RTI_GAP_TOLERANCE
+            # only if the shooting gaps are also closed to RTI_GAP_TOLERANCE
             gaps = np.max(np.abs(np.array(out["g"]).ravel())) if finite else np.inf
-            inputs_ok = np.all(w >= self.bounds["lbx"] - 1e-6) and np.all(w <= self.bounds["ubx"] + 1e-6)
             accepted = status in ("Solve_Succeeded", "Maximum_Iterations_Exceeded")
-            success = bool(finite and accepted and inputs_ok and gaps <= RTI_GAP_TOLERANCE)
-            if accepted and not success:
-                status = "Unusable_Iterate"
+            success = bool(accepted and in_bounds and gaps <= RTI_GAP_TOLERANCE)
         else:
-            success = bool(stats.get("success", False)) and finite
+            accepted = bool(stats.get("success", False))
+            success = bool(accepted and in_bounds)
+        if accepted and not success:
+            status = "Unusable_Iterate"
         n = self.settings.horizon
         states = w[: self.n_x].reshape(n + 1, 2).T
         inputs = w[self.n_x : self.n_x + self.n_u].reshape(n, 2).T
