@@ -134,15 +134,14 @@ class PIController(Controller):
         scale = m_eff / s.design_mass if (s.gain_schedule and s.design_mass) else 1.0
         kp = s.kp * scale
         error = preview.speed_ref[0] - v
+        load = self.map.road_load(v, preview.grade[0], preview.headwind[0], observation.payload)
         feedforward = 0.0
         if s.feedforward:
             accel_ref = (preview.speed_ref[1] - preview.speed_ref[0]) / s.sample_time
-            feedforward = self.map.road_load(v, preview.grade[0], preview.headwind[0], observation.payload)
-            feedforward += m_eff * accel_ref
+            feedforward = load + m_eff * accel_ref
         requested = feedforward + kp * error + self.integral
         limited = requested
         if s.comfort is not None:
-            load = self.map.road_load(v, preview.grade[0], preview.headwind[0], observation.payload)
             limited = min(max(requested, load - m_eff * s.comfort.decel), load + m_eff * s.comfort.accel)
         brake_max = self.map.brake_capacity(v, preview.grade[0], observation.payload)
         throttle, brake, achieved = self.map.command(limited, f0, f1, brake_max)
