@@ -344,6 +344,8 @@ class LpfResult:
     a: np.ndarray
     desired: np.ndarray
     settings: SumoCC | ThesisLPF
+    s: np.ndarray | None = None
+    """Position [m] at ``t`` (trapezoidal integral of ``v`` from ``position0``)."""
 
     def time_to_speed(self, speed: float) -> float:
         """Time [s] at which the speed first reaches ``speed``, from either side.
@@ -379,6 +381,8 @@ def simulate_lpf(
     duration: float,
     speed0: float = 0.0,
     accel0: float = 0.0,
+    position0: float = 0.0,
+    by_position: bool = False,
 ) -> LpfResult:
     """Simulate the LPF cruise control from its first controlled step.
 
@@ -402,6 +406,11 @@ def simulate_lpf(
         Speed at ``t = 0`` [m/s], ``>= 0``.
     accel0 : float
         Acceleration of the step before the first one (initial state of the lag) [m/s²].
+    position0 : float
+        Position at ``t = 0`` [m].
+    by_position : bool
+        Call ``desired_speed(t, s)`` with the LPF's own position (speed zones) instead of
+        ``desired_speed(t)``.
 
     Returns
     -------
@@ -436,10 +445,12 @@ def simulate_lpf(
     a = np.zeros(n)
     desired = np.zeros(n)
     v[0] = float(speed0)
+    pos = np.zeros(n + 1)
+    pos[0] = float(position0)
     a_prev = float(accel0)
     lane_max = settings.lane_speed_limit if is_sumo else math.nan
     for k in range(n):
-        d = desired_fn(float(t[k]))
+        d = desired_fn(float(t[k]), float(pos[k])) if by_position else desired_fn(float(t[k]))
         if not (_is_number(d) and math.isfinite(d) and d >= 0):
             raise ValueError(
                 f"simulate_lpf: desired_speed at t = {t[k]:.3f} s is {d!r}: must be a finite speed >= 0 [m/s]"
@@ -452,7 +463,8 @@ def simulate_lpf(
             v[k + 1], a[k] = thesis_lpf_step(settings, v[k], a_prev, d)
         desired[k] = d
         a_prev = a[k]
-    return LpfResult(t=t, v=v, a=a, desired=desired, settings=settings)
+        pos[k + 1] = pos[k] + 0.5 * (v[k] + v[k + 1]) * dt
+    return LpfResult(t=t, v=v, a=a, desired=desired, settings=settings, s=pos)
 
 
 __all__ = [

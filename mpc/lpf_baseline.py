@@ -19,39 +19,13 @@ import numpy as np
 
 from models.dynamics import VehicleModel
 from models.gears import Gearbox
-from models.lpf import SumoCC, ThesisLPF, sumo_cc_step, thesis_lpf_step
+from models.lpf import SumoCC, ThesisLPF, simulate_lpf
 from mpc.closed_loop import ClosedLoopResult, DrivingCase, initial_state
 from mpc.metrics import compute_metrics
 from mpc.pi import ForceMap
 
 INFEASIBLE_TOLERANCE = 0.01
 """Relative force shortfall beyond which a sample counts as infeasible for the vehicle."""
-
-
-def _trajectory(case: DrivingCase, settings: SumoCC | ThesisLPF):
-    """Step the LPF through the case; the desired speed may depend on the LPF's own position.
-
-    Same indexing as :func:`models.lpf.simulate_lpf`: step ``k`` reads the desired speed at
-    ``t[k]`` and ``s[k]``; SUMO's ``laneMaxV`` is the previous step's desired speed.
-    """
-    dt = settings.dt
-    n = int(np.floor(case.duration / dt + 1e-9))
-    t = np.arange(n + 1) * dt
-    v, a, s = np.zeros(n + 1), np.zeros(n + 1), np.zeros(n + 1)
-    v[0], s[0] = case.speed0, case.position0
-    lane_max = getattr(settings, "lane_speed_limit", 0.0)
-    a_prev = 0.0
-    for k in range(n):
-        desired = case.reference(t[k], s[k])
-        if isinstance(settings, SumoCC):
-            v[k + 1], a[k] = sumo_cc_step(settings, v[k], a_prev, desired, lane_max)
-            lane_max = desired
-        else:
-            v[k + 1], a[k] = thesis_lpf_step(settings, v[k], a_prev, desired)
-        a_prev = a[k]
-        s[k + 1] = s[k] + 0.5 * (v[k] + v[k + 1]) * dt
-    a[n] = a[n - 1] if n else 0.0
-    return t, v, a, s
 
 
 def run_lpf(
@@ -71,7 +45,10 @@ def run_lpf(
             first = float(np.max(case.speed_ref(np.asarray(case.speed_ref.x))))
         settings = settings.with_changes(lane_speed_limit=first)
     start = time.perf_counter()
-    t, v, a, s = _trajectory(case, settings)
+    lpf = simulate_lpf(settings, case.reference, case.duration, speed0=case.speed0, position0=case.position0,
+                       by_position=True)
+    t, v, s = lpf.t, lpf.v, lpf.s
+    a = np.append(lpf.a, lpf.a[-1] if len(lpf.a) else 0.0)
     step_time = (time.perf_counter() - start) / max(len(t) - 1, 1)
     fmap = ForceMap(model)
     names = model.outputs.name_out()
