@@ -3,13 +3,15 @@ PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
+# Extras installed into .venv: the test suite uses SUMO, Dask and do-mpc when present.
+EXTRAS ?= test
 
 .PHONY: demo test validate bench clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[test]'
+	$(PY) -m pip install --quiet -e '.[$(EXTRAS)]'
 	touch $(STAMP)
 
 ## demo: the main job, MPC vs PI vs LPF over the bundled scenarios (results/compare)
