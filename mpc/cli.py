@@ -136,6 +136,29 @@ def _calibrate(args) -> int:
     return 0
 
 
+def _export_c(args) -> int:
+    from mpc.c_binding import build_export, run_example
+    from mpc.export_c import export_c
+    from scenarios.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    out = Path(args.out or f"build/c/{scenario.name}")
+    exported = export_c(scenario, out)
+    s = exported.settings
+    print(
+        f"wrote {len(exported.files)} files to {out}: MPC of {scenario.name} ({s.solver}, N = {s.horizon}, "
+        f"Ts = {s.sample_time:g} s, at most {exported.iteration_cap} SQP iterations per step)"
+    )
+    if not args.build:
+        print(f"build and run the closed-loop example with: make -C {out} run")
+        return 0
+    _progress(f"building {out} with make (the generated solver takes about half a minute)")
+    build_export(out)
+    print(run_example(out))
+    print(f"trajectory written to {out / 'trajectory.csv'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every sub-command."""
     parser = argparse.ArgumentParser(
@@ -201,6 +224,16 @@ def build_parser() -> argparse.ArgumentParser:
         "--fit", required=True, metavar="LIST", help="comma-separated figures to fit, e.g. '0-200 km/h'"
     )
     calibrate.set_defaults(handler=_calibrate)
+    export = commands.add_parser(
+        "export-c",
+        help="generate self-contained C code of a scenario's MPC and plant",
+        description="Generate C sources (CasADi code generation; libc and libm only at run time) of the "
+        "scenario's MPC step, its plant and an example closed loop, with a Makefile and a README.",
+    )
+    export.add_argument("scenario", help="bundled scenario name or path to a scenario file with an sqp or rti MPC")
+    export.add_argument("--out", metavar="DIR", help="output folder (default: build/c/<scenario>)")
+    export.add_argument("--build", action="store_true", help="also build it with make and run the example")
+    export.set_defaults(handler=_export_c)
     return parser
 
 

@@ -19,6 +19,9 @@ from models.trim import cruise_point
 from mpc.controller import ComfortLimits, Command, Controller, Observation, Preview
 from mpc.metrics import compute_metrics
 
+PLANT_DT = 0.01
+"""Default integration step of the plant in closed loop [s]."""
+
 
 @dataclass(frozen=True)
 class DrivingCase:
@@ -140,7 +143,7 @@ def run_closed_loop(
     model: VehicleModel,
     controller: Controller,
     case: DrivingCase,
-    plant_dt: float = 0.01,
+    plant_dt: float = PLANT_DT,
     method: str = "rk",
     progress=None,
 ) -> ClosedLoopResult:

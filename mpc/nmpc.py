@@ -17,12 +17,20 @@ Soft constraints are exterior quadratic penalties on the violation: comfort acce
 ``-d_max ≤ (v_{k+1} - v_k)/Ts ≤ a_max``, jerk ``|Δa/Ts| ≤ j_max`` and, optionally, the
 speed limit ``v_k ≤ v_lim,k``.
 
-Solvers (:class:`MPCSettings.solver`): ``"ipopt"`` (exact Hessian); ``"sqp"`` (CasADi
-``sqpmethod`` with the code-generable ``qrqp`` QP solver and a Gauss-Newton Hessian, so
-every QP is convex and line searches see descent directions); ``"rti"`` (one such SQP
-iteration per sample, QP iterations capped). The solver status is always checked: a failed solve is never applied. The
-fallback is the previous successful plan shifted by one sample (while it lasts), then a
-PI controller; each use is counted and reported in the command.
+Solvers (:class:`MPCSettings.solver`): ``"ipopt"`` (exact Hessian); ``"sqp"`` and ``"rti"``
+(Gauss-Newton SQP with the code-generable ``qrqp`` QP solver, so every QP is convex and line
+searches see descent directions). The SQP is driven one iteration at a time: each iteration is
+one call of CasADi's ``sqpmethod`` limited to a single iteration (QP plus line search), and the
+loop stops when the KKT residuals (:attr:`SpeedTrackingOCP.kkt`, the same primal and dual
+infeasibility ``sqpmethod`` tests) are below the tolerances or at the iteration cap
+(``max_iter`` for ``"sqp"``, ``rti_iterations`` for ``"rti"``). That loop is what the exported
+C controller (:mod:`mpc.export_c`) runs too, so status and iteration count mean the same in
+both. The solver status is always checked: a failed solve is never applied. The fallback is
+the previous successful plan shifted by one sample (while it lasts), then a PI controller;
+each use is counted and reported in the command.
+
+The NLP is built from SX (fully expanded, fastest in-process) or from MX (calls of the
+interval function, compact when generated as C): the same expressions in both forms.
 """
 
 from __future__ import annotations
@@ -39,6 +47,7 @@ from mpc.controller import ComfortLimits, Command, Controller, Observation
 from mpc.pi import PIController, PISettings
 
 SOLVERS = ("ipopt", "sqp", "rti")
+SYMBOLICS = ("SX", "MX")
 REFERENCE_SHAPING = 0.9
 """Share of the comfort limits the shaped reference accelerates and brakes with."""
 RTI_GAP_TOLERANCE = 1e-3
@@ -156,10 +165,15 @@ class SpeedTrackingOCP:
     ----------
     model : VehicleModel
     settings : MPCSettings
+    symbolic : str
+        ``"SX"`` (expanded NLP, fastest in Python) or ``"MX"`` (the form exported as C).
     """
 
-    def __init__(self, model: VehicleModel, settings: MPCSettings):
-        self.model, self.settings = model, settings
+    def __init__(self, model: VehicleModel, settings: MPCSettings, symbolic: str = "SX"):
+        if symbolic not in SYMBOLICS:
+            raise ValueError(f"SpeedTrackingOCP: symbolic = {symbolic!r}: must be one of {list(SYMBOLICS)}")
+        self.model, self.settings, self.symbolic = model, settings, symbolic
+        sym = ca.SX.sym if symbolic == "SX" else ca.MX.sym
         n, ts, m = settings.horizon, settings.sample_time, settings.substeps
         x = ca.SX.sym("x", 2)  # v, load
         u = ca.SX.sym("u", 2)
@@ -182,17 +196,17 @@ class SpeedTrackingOCP:
 
         # parameters: x0 (2), u_prev (2), payload, gear, v_ref (N+1), grade (N), wind (N), v_lim (N+1),
         # schedule throttle (N): the throttle of the previous plan, at which the shift speeds are taken
-        X = ca.SX.sym("X", 2, n + 1)
-        U = ca.SX.sym("U", 2, n)
-        x0 = ca.SX.sym("x0", 2)
-        u_prev = ca.SX.sym("u_prev", 2)
-        payload = ca.SX.sym("payload")
-        gear = ca.SX.sym("gear")
-        v_ref = ca.SX.sym("v_ref", n + 1)
-        grade = ca.SX.sym("grade", n)
-        wind = ca.SX.sym("wind", n)
-        v_lim = ca.SX.sym("v_lim", n + 1)
-        schedule_throttle = ca.SX.sym("schedule_throttle", n)
+        X = sym("X", 2, n + 1)
+        U = sym("U", 2, n)
+        x0 = sym("x0", 2)
+        u_prev = sym("u_prev", 2)
+        payload = sym("payload")
+        gear = sym("gear")
+        v_ref = sym("v_ref", n + 1)
+        grade = sym("grade", n)
+        wind = sym("wind", n)
+        v_lim = sym("v_lim", n + 1)
+        schedule_throttle = sym("schedule_throttle", n)
         c = settings.comfort
         weight = math.sqrt(settings.w_slack)
 
@@ -239,10 +253,11 @@ class SpeedTrackingOCP:
         n_g = 2 * (n + 1)
         self.bounds = {"lbx": lbw, "ubx": ubw, "lbg": np.zeros(n_g), "ubg": np.zeros(n_g)}
         self.nlp = {"x": w, "p": p, "f": cost, "g": ca.vertcat(*g)}
+        self.objective = ca.Function("objective", [w, p], [cost], ["x", "p"], ["f"])
         # Gauss-Newton Hessian of the Lagrangian for the SQP paths: 2 J'J of the least-squares
         # residuals, positive semi-definite by construction (constraint curvature and the
         # fuel term's curvature are left out), so every QP is convex.
-        lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", self.nlp["g"].numel())
+        lam_f, lam_g = sym("lam_f"), sym("lam_g", self.nlp["g"].numel())
         jac_r = ca.jacobian(residual, w)
         self.gauss_newton = ca.Function(
             "gauss_newton_hessian",
@@ -250,6 +265,20 @@ class SpeedTrackingOCP:
             [lam_f * (2 * ca.mtimes(jac_r.T, jac_r) + HESSIAN_REGULARISATION * ca.DM.eye(w.numel()))],
             ["x", "p", "lam_f", "lam_g"],
             ["hess_gamma_x_x"],
+        )
+        # KKT residuals as sqpmethod measures them: largest bound or constraint violation, and
+        # the infinity norm of the gradient of the Lagrangian
+        lam_x = sym("lam_x", self.n_w)
+        lbw_, ubw_ = ca.DM(lbw), ca.DM(ubw)
+        z = ca.vertcat(w, self.nlp["g"])
+        lbz, ubz = ca.vertcat(lbw_, ca.DM.zeros(n_g)), ca.vertcat(ubw_, ca.DM.zeros(n_g))
+        gradient = ca.gradient(cost, w) + ca.mtimes(ca.jacobian(self.nlp["g"], w).T, lam_g) + lam_x
+        self.kkt = ca.Function(
+            "kkt",
+            [w, p, lam_x, lam_g],
+            [ca.mmax(ca.fmax(ca.fmax(lbz - z, z - ubz), 0.0)), ca.norm_inf(gradient)],
+            ["x", "p", "lam_x", "lam_g"],
+            ["pr_inf", "du_inf"],
         )
         self.solver = self._build_solver()
 
@@ -274,6 +303,7 @@ class SpeedTrackingOCP:
             "print_info": False,
             "error_on_fail": False,
         }
+        # one iteration per call, never stopping early by itself: the loop in solve() decides
         opts = {
             "qpsol": "qrqp",
             "qpsol_options": qp,
@@ -283,12 +313,18 @@ class SpeedTrackingOCP:
             "print_time": False,
             "hess_lag": self.gauss_newton,
             "error_on_fail": False,
-            "max_iter": s.rti_iterations if s.solver == "rti" else s.max_iter,
+            "max_iter": 1,
             "max_iter_ls": s.line_search_iterations,
-            "tol_pr": s.tolerance,
-            "tol_du": s.dual_tolerance,
+            "tol_pr": 0.0,
+            "tol_du": 0.0,
         }
-        return ca.nlpsol("mpc", "sqpmethod", self.nlp, opts)
+        return ca.nlpsol("sqp_iteration", "sqpmethod", self.nlp, opts)
+
+    @property
+    def iteration_cap(self) -> int:
+        """Most iterations one solve may take."""
+        s = self.settings
+        return s.rti_iterations if s.solver == "rti" else s.max_iter
 
     def parameters(self, x0, u_prev, payload, gear, preview, schedule_throttle) -> np.ndarray:
         """The parameter vector for one solve (preview arrays trimmed to the horizon)."""
@@ -322,43 +358,62 @@ class SpeedTrackingOCP:
 
     def solve(self, params: np.ndarray, guess: np.ndarray, lam_x=None, lam_g=None) -> MPCSolution:
         """Solve once from a guess; status checked, nothing assumed about success."""
-        args = dict(self.bounds, x0=guess, p=params)
-        if lam_x is not None:
-            args.update(lam_x0=lam_x, lam_g0=lam_g)
         start = time.perf_counter()
-        out = self.solver(**args)
+        method = self._solve_ipopt if self.settings.solver == "ipopt" else self._solve_sqp
+        (w, lam_x, lam_g), status, iterations, accepted, (primal, dual) = method(params, guess, lam_x, lam_g)
         elapsed = time.perf_counter() - start
-        stats = self.solver.stats()
-        status = str(stats.get("return_status", "unknown"))
-        w = np.array(out["x"]).ravel()
         finite = bool(np.all(np.isfinite(w)))
         # whatever the solver reports, an iterate is used only if it is finite and inside its
         # bounds (a failed QP step inside an SQP can leave inputs outside them)
         in_bounds = finite and np.all(w >= self.bounds["lbx"] - 1e-6) and np.all(w <= self.bounds["ubx"] + 1e-6)
-        if self.settings.solver == "rti":
-            # a capped iteration ends "Maximum_Iterations_Exceeded" by design; it is accepted
-            # only if the shooting gaps are also closed to RTI_GAP_TOLERANCE
-            gaps = np.max(np.abs(np.array(out["g"]).ravel())) if finite else np.inf
-            accepted = status in ("Solve_Succeeded", "Maximum_Iterations_Exceeded")
-            success = bool(accepted and in_bounds and gaps <= RTI_GAP_TOLERANCE)
-        else:
-            accepted = bool(stats.get("success", False))
-            success = bool(accepted and in_bounds)
+        # a capped RTI solve ends "Maximum_Iterations_Exceeded" by design; it is accepted only
+        # if its shooting gaps (and bound violations) are also below RTI_GAP_TOLERANCE
+        closed = self.settings.solver != "rti" or primal <= RTI_GAP_TOLERANCE
+        success = bool(accepted and in_bounds and closed)
         if accepted and not success:
             status = "Unusable_Iterate"
         n = self.settings.horizon
         states = w[: self.n_x].reshape(n + 1, 2).T
         inputs = w[self.n_x : self.n_x + self.n_u].reshape(n, 2).T
-        iterations = int(stats.get("iter_count", 0))
         raw = {
             "w": w,
-            "lam_x": np.array(out["lam_x"]).ravel(),
-            "lam_g": np.array(out["lam_g"]).ravel(),
-            "g": np.array(out["g"]).ravel(),
-            "f": float(out["f"]),
-            "stats": stats,
+            "lam_x": lam_x,
+            "lam_g": lam_g,
+            "f": float(self.objective(w, params)) if finite else math.nan,
+            "primal_infeasibility": primal,
+            "dual_infeasibility": dual,
         }
         return MPCSolution(success, status, states, inputs, iterations, elapsed, raw)
+
+    def _solve_ipopt(self, params, guess, lam_x, lam_g):
+        args = dict(self.bounds, x0=guess, p=params)
+        if lam_x is not None:
+            args.update(lam_x0=lam_x, lam_g0=lam_g)
+        out = self.solver(**args)
+        stats = self.solver.stats()
+        w, lam_x, lam_g = (np.array(out[key]).ravel() for key in ("x", "lam_x", "lam_g"))
+        status = str(stats.get("return_status", "unknown"))
+        residuals = tuple(float(value) for value in self.kkt(w, params, lam_x, lam_g))
+        return (w, lam_x, lam_g), status, int(stats.get("iter_count", 0)), bool(stats.get("success", False)), residuals
+
+    def _solve_sqp(self, params, guess, lam_x, lam_g):
+        s = self.settings
+        w = np.asarray(guess, dtype=float)
+        lam_x = np.zeros(self.n_w) if lam_x is None else np.asarray(lam_x, dtype=float)
+        lam_g = np.zeros(len(self.bounds["lbg"])) if lam_g is None else np.asarray(lam_g, dtype=float)
+        iterations = 0
+        while True:
+            primal, dual = residuals = tuple(float(value) for value in self.kkt(w, params, lam_x, lam_g))
+            iterate = (w, lam_x, lam_g)
+            if not (math.isfinite(primal) and math.isfinite(dual)):
+                return iterate, "Non_Finite_Iterate", iterations, False, residuals
+            if primal < s.tolerance and dual < s.dual_tolerance:
+                return iterate, "Solve_Succeeded", iterations, True, residuals
+            if iterations == self.iteration_cap:
+                return iterate, "Maximum_Iterations_Exceeded", iterations, s.solver == "rti", residuals
+            out = self.solver(**self.bounds, x0=w, p=params, lam_x0=lam_x, lam_g0=lam_g)
+            iterations += 1
+            w, lam_x, lam_g = (np.array(out[key]).ravel() for key in ("x", "lam_x", "lam_g"))
 
     def initial_guess(self, params: np.ndarray, x0, u0) -> np.ndarray:
         """A cold-start guess: the input held and the states rolled out through the model.
@@ -392,14 +447,17 @@ class MPCController(Controller):
     settings : MPCSettings
     fallback : PISettings
         Settings of the PI controller that takes over when no plan is left.
+    symbolic : str
+        Form of the NLP: ``"SX"`` (fastest in Python) or ``"MX"`` (the form :mod:`mpc.export_c`
+        generates C from, so that this controller is the exact twin of the exported one).
     """
 
     name = "mpc"
 
-    def __init__(self, model: VehicleModel, settings: MPCSettings, fallback: PISettings):
+    def __init__(self, model: VehicleModel, settings: MPCSettings, fallback: PISettings, symbolic: str = "SX"):
         super().__init__(settings.sample_time, settings.horizon)
         self.model, self.settings = model, settings
-        self.ocp = SpeedTrackingOCP(model, settings)
+        self.ocp = SpeedTrackingOCP(model, settings, symbolic)
         self.fallback_pi = PIController(model, fallback)
         self.reset()
 

@@ -138,6 +138,18 @@ def lpf_settings(scenario: Scenario, table: dict) -> SumoCC | ThesisLPF:
         raise _setting_error(scenario, "lpf", table, exc) from None
 
 
+def mpc_settings(scenario: Scenario, model: VehicleModel) -> tuple[MPCSettings, PISettings]:
+    """The MPC settings of a scenario's ``[controllers.mpc]`` and the PI settings of its fallback."""
+    if "mpc" not in scenario.controllers:
+        raise ScenarioFileError(
+            scenario.path, "controllers", list(scenario.controllers), "a [controllers.mpc] table for the MPC"
+        )
+    comfort = driving_case(scenario).comfort
+    fallback = _pi_settings(scenario, model, scenario.controllers.get("pi", {}), comfort)
+    fixed = {"sample_time": scenario.sample_time, "comfort": comfort}
+    return _settings(scenario, "mpc", MPCSettings, scenario.controllers["mpc"], fixed), fallback
+
+
 def run_scenario(
     scenario: Scenario, controllers: list[str] | None = None, progress: Callable[[str, int, int], None] | None = None
 ) -> dict:
@@ -181,15 +193,10 @@ def run_scenario(
         if name == "lpf":
             results[name] = run_lpf(model, case, lpf_settings(scenario, table))
             continue
-        pi_table = scenario.controllers.get("pi", {})
         if name == "pi":
             controller = PIController(model, _pi_settings(scenario, model, table, case.comfort))
         else:
-            fallback = _pi_settings(scenario, model, pi_table, case.comfort)
-            settings = _settings(
-                scenario, "mpc", MPCSettings, table, {"sample_time": scenario.sample_time, "comfort": case.comfort}
-            )
-            controller = MPCController(model, settings, fallback)
+            controller = MPCController(model, *mpc_settings(scenario, model))
         results[name] = run_closed_loop(model, controller, case, progress=report)
     return results
 

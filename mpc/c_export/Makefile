@@ -1,0 +1,32 @@
+# speedmpc C export: `make` builds libspeedmpc.a and the example; `make shared` libspeedmpc.so.
+CC = gcc
+CFLAGS = -O2 -Wall -Wextra -fPIC
+AR = ar
+LDLIBS = -lm
+
+OBJECTS = speedmpc.o speedmpc_plant.o speedmpc_config.o speedmpc_generated.o
+HEADERS = speedmpc.h speedmpc_plant.h speedmpc_config.h speedmpc_generated.h
+
+.PHONY: all shared run clean
+
+all: libspeedmpc.a speedmpc_example
+
+libspeedmpc.a: $(OBJECTS)
+	$(AR) rcs $@ $(OBJECTS)
+
+speedmpc_example: main.o libspeedmpc.a
+	$(CC) $(CFLAGS) -o $@ main.o libspeedmpc.a $(LDLIBS)
+
+shared: libspeedmpc.so
+
+libspeedmpc.so: $(OBJECTS)
+	$(CC) -shared -o $@ $(OBJECTS) $(LDLIBS)
+
+run: speedmpc_example
+	./speedmpc_example reference.csv trajectory.csv
+
+%.o: %.c $(HEADERS)
+	$(CC) $(CFLAGS) -c $< -o $@
+
+clean:
+	rm -f *.o libspeedmpc.a libspeedmpc.so speedmpc_example trajectory.csv
