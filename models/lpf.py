@@ -6,7 +6,10 @@ a speed, a lagged acceleration and their limits. Two flavours share one simulati
 * :class:`SumoCC`: what SUMO 1.28 actually does with ``carFollowModel="CC"`` and the
   cruise controller switched on (SPEC §6 steps 1-5), in both speed-mode variants
   (SUMO's default speed checks, or ``setSpeedMode(id, 0)``), with presets for SUMO's
-  passenger and truck vTypes; one step is :func:`sumo_cc_step`.
+  passenger and truck vTypes; one step is :func:`sumo_cc_step`. It is verified against a
+  running SUMO 1.28 (``tests/test_sumo_lpf.py``, through :mod:`models.sumo_cc`) to within
+  1e-9 m/s; three details where SUMO differs from SPEC §6's wording are in
+  :func:`sumo_cc_step`.
 * :class:`ThesisLPF`: the thesis's LPF (§3.3, eqs. 27-30) with its parameter set
   (Δt = 0.1 s, γ = 0.3 s, k = 1, car [-7.5, 2.9] m/s², truck [-4, 1.3] m/s²); one step is
   :func:`thesis_lpf_step`.
@@ -58,6 +61,9 @@ TRUCK_MAX_SPEED = 130.0 * KMH
 DEFAULT_LANE_SPEED = 13.89
 """netconvert's default lane speed limit [m/s] (``--default.speed``, 50 km/h)."""
 
+SUMO_NUMERICAL_EPS = 0.001
+"""SUMO's ``NUMERICAL_EPS`` [m/s]: the floor of a CC vehicle's requested speed (see :func:`sumo_cc_step`)."""
+
 
 def _is_number(value) -> bool:
     return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
@@ -107,7 +113,8 @@ class SumoCC:
     """``True``: SUMO's default speed mode (lane and vType speed caps apply);
     ``False``: ``setSpeedMode(id, 0)`` (speed-mode bit 0 cleared, no such cap)."""
     vtype_max_speed: float = PASSENGER_MAX_SPEED
-    """vType ``maxSpeed`` [m/s] (passenger 200 km/h, truck 130 km/h)."""
+    """vType ``maxSpeed`` [m/s] (passenger 200 km/h, truck 130 km/h). SUMO 1.28's CC does not
+    cap the speed by it (see :func:`sumo_cc_step`); it limits the departure speed only."""
     lane_speed_limit: float = DEFAULT_LANE_SPEED
     """Speed limit of the lane [m/s]: ``laneMaxV`` before the first controlled step."""
 
@@ -239,7 +246,23 @@ class ThesisLPF:
 
 
 def sumo_cc_step(settings: SumoCC, v: float, a_prev: float, desired: float, lane_max: float) -> tuple[float, float]:
-    """One step of SUMO's CC with the first-order-lag engine, SPEC §6 steps 1-5.
+    """One step of SUMO's CC with the first-order-lag engine, SPEC §6 steps 1-5 as SUMO 1.28 runs them.
+
+    Three details differ from SPEC §6's wording; each was found by running SUMO 1.28 side by
+    side (``tests/test_sumo_lpf.py``) and traced in SUMO's source:
+
+    * the requested speed is floored at :data:`SUMO_NUMERICAL_EPS` (0.001 m/s) before the
+      caps: on the last edge of its route ``MSVehicle::planMoveInternal`` takes
+      ``MAX2(NUMERICAL_EPS, freeSpeed)``, and the CC's ``freeSpeed`` is ``max(0, v + dt·u_cc)``.
+      Without speed checks a CC vehicle told to stop therefore creeps at about 1 mm/s; with
+      them ``laneMaxV = 0`` brings it to rest;
+    * the vType's ``maxSpeed`` does not cap the speed: it acts only through
+      ``MSCFModel::maxNextSpeed``, which ``MSCFModel_CC`` overrides with ``v + accel·dt``
+      (SPEC §6 step 2 says ``min(laneMaxV, maxSpeed)``; SUMO 1.28 drives a CC vehicle with
+      ``maxSpeed = 20`` at a desired 25 m/s);
+    * the lag's state is the acceleration SUMO reports, ``(v_{k+1} - v_k)/dt``
+      (``FirstOrderLagModel::getRealAcceleration`` is given ``veh->getAcceleration()``), which
+      differs from the lag's output where the speed is floored at 0.
 
     Parameters
     ----------
@@ -247,7 +270,7 @@ def sumo_cc_step(settings: SumoCC, v: float, a_prev: float, desired: float, lane
     v : float
         Speed at the start of the step [m/s], ``>= 0``.
     a_prev : float
-        Acceleration applied in the previous step (the lag's state) [m/s²].
+        Acceleration of the previous step as SUMO reports it, the lag's state [m/s²].
     desired : float
         ``ccDesiredSpeed`` in force during this step [m/s].
     lane_max : float
@@ -259,25 +282,27 @@ def sumo_cc_step(settings: SumoCC, v: float, a_prev: float, desired: float, lane
     v_next : float
         Speed at the end of the step [m/s].
     a : float
-        Acceleration applied over the step, the lag's output and next state [m/s²].
+        Acceleration over the step as SUMO reports it, ``(v_next - v)/dt``: the lag's output
+        unless the speed was floored at 0; the lag's next state [m/s²].
     """
     s = settings
     dt = s.dt
     # SPEC §6 step 1: CC law, u_cc = min(ccAccel, max(-ccDecel, -kp (v - ccDesiredSpeed))).
     u_cc = min(s.cc_accel, max(-s.cc_decel, -s.kp * (v - desired)))
-    # SPEC §6 step 2: requested speed v + dt·u_cc, capped by v + accel·dt (vType accel) and,
-    # with speed checks (SUMO's default speed mode), by max(min(laneMaxV, maxSpeed), max(0, v - decel·dt)).
-    v_req = min(v + dt * u_cc, v + s.accel * dt)
+    # SPEC §6 step 2: requested speed v + dt·u_cc (the CC's _v floors it at 0, planMoveInternal
+    # at NUMERICAL_EPS), capped by v + accel·dt (the CC's maxNextSpeed) and, with speed checks
+    # (SUMO's default speed mode), by max(laneMaxV, max(0, v - decel·dt)).
+    v_req = min(max(SUMO_NUMERICAL_EPS, max(0.0, v + dt * u_cc)), v + s.accel * dt)
     if s.speed_checks:
-        v_req = min(v_req, max(min(lane_max, s.vtype_max_speed), max(0.0, v - s.decel * dt)))
+        v_req = min(v_req, max(lane_max, max(0.0, v - s.decel * dt)))
     # SPEC §6 step 3: controller acceleration u = (v_req - v)/dt, clipped to [uMin, uMax].
     u = _clamp((v_req - v) / dt, s.u_min, s.u_max)
     # SPEC §6 step 4: first-order lag, a_k = clamp(α u + (1-α) a_{k-1}, -decel, accel).
     alpha = s.alpha
     a = _clamp(alpha * u + (1.0 - alpha) * a_prev, -s.decel, s.accel)
-    # SPEC §6 step 5: v_{k+1} = max(0, v_k + a_k dt).
+    # SPEC §6 step 5: v_{k+1} = max(0, v_k + a_k dt); SUMO then reports (v_{k+1} - v_k)/dt.
     v_next = max(0.0, v + a * dt)
-    return v_next, a
+    return v_next, (v_next - v) / dt
 
 
 def thesis_lpf_step(settings: ThesisLPF, v: float, a_prev: float, desired: float) -> tuple[float, float]:
@@ -330,9 +355,10 @@ class LpfResult:
     v : numpy.ndarray
         Speed [m/s] at ``t`` (``v[0] = speed0``), ``n + 1`` values.
     a : numpy.ndarray
-        Acceleration [m/s²] applied over step ``k`` (``t[k] → t[k+1]``), ``n`` values; the
-        lag's output, so ``v[k+1] = max(0, v[k] + a[k]·dt)`` (they differ only where the
-        speed is floored at 0).
+        Acceleration [m/s²] applied over step ``k`` (``t[k] → t[k+1]``), ``n`` values. For
+        the thesis's LPF the filter output, so ``v[k+1] = max(0, v[k] + a[k]·dt)`` (they
+        differ only where the speed is floored at 0); for :class:`SumoCC` the acceleration
+        SUMO reports, ``(v[k+1] - v[k])/dt`` (see :func:`sumo_cc_step`).
     desired : numpy.ndarray
         Desired speed [m/s] used in step ``k``, ``n`` values.
     settings : SumoCC or ThesisLPF

@@ -1,7 +1,11 @@
 """The LPF baseline (SPEC §6) against values worked out by hand from the SPEC's equations.
 
 Every expected value below is written out from SPEC §6 steps 1-5 (SUMO's CC) or from the
-thesis's eqs. 27-30 (ThesisLPF), not computed by the module under test.
+thesis's eqs. 27-30 (ThesisLPF), not computed by the module under test. Where SUMO 1.28
+itself differs from SPEC §6's wording (found by running it, ``tests/test_sumo_lpf.py``) the
+hand computation follows SUMO and says so: the requested speed is floored at 0.001 m/s, the
+vType's maxSpeed does not cap a CC vehicle, and the lag's state is the acceleration SUMO
+reports, ``(v[k+1] - v[k])/dt``.
 """
 
 import dataclasses
@@ -136,26 +140,31 @@ def test_vtype_decel_clamps_with_lag_after_a_few_steps():
 # --- SUMO CC: the two speed modes --------------------------------------------------------
 
 
-def test_speed_modes_differ_above_vtype_max_speed():
-    v_max = 200.0 / 3.6  # passenger maxSpeed
-    with_checks = simulate_lpf(SumoCC.passenger(lane_speed_limit=60.0), 60.0, 0.1, speed0=55.5)
-    without = simulate_lpf(SumoCC.passenger(lane_speed_limit=60.0, speed_checks=False), 60.0, 0.1, speed0=55.5)
-    # both: u_cc = min(1.5, 60 - 55.5) = 1.5, v + dt u_cc = 55.65, v + accel dt = 55.76
-    # with checks: cap max(min(60, 55.5556), max(0, 55.5 - 0.45)) = 55.5556 -> v_req = 55.5556
-    u_checks = (min(55.65, 55.76, max(min(60.0, v_max), 55.05)) - 55.5) / DT  # 0.5556
-    # without checks: v_req = 55.65 -> u = 1.5
-    u_free = (min(55.65, 55.76) - 55.5) / DT
-    assert u_checks == pytest.approx(0.5555555556)
-    assert with_checks.a[0] == pytest.approx(ALPHA * u_checks)
-    assert without.a[0] == pytest.approx(ALPHA * u_free)
-    assert with_checks.v[1] == pytest.approx(55.5 + ALPHA * u_checks * DT)
-    # in the long run, maxSpeed caps the speed only with the speed checks on
-    long_checks = simulate_lpf(SumoCC.passenger(lane_speed_limit=60.0), 60.0, 120.0, speed0=50.0)
-    long_free = simulate_lpf(SumoCC.passenger(lane_speed_limit=60.0, speed_checks=False), 60.0, 120.0, speed0=50.0)
-    assert long_checks.v[-1] == pytest.approx(v_max, abs=1e-6)
-    assert long_free.v[-1] == pytest.approx(60.0, abs=1e-6)
-    # the cap acts on the requested speed, before the lag: the speed overshoots it a little
-    assert v_max < long_checks.v.max() < v_max + 0.3
+def test_vtype_max_speed_does_not_cap_the_cc():
+    # SUMO 1.28 (measured, tests/test_sumo_lpf.py): maxSpeed acts only through
+    # MSCFModel::maxNextSpeed, which the CC overrides with v + accel dt. SPEC §6 step 2's
+    # min(laneMaxV, maxSpeed) would hold a car with maxSpeed 20 m/s at 20 m/s.
+    settings = SumoCC.passenger(lane_speed_limit=36.11, vtype_max_speed=20.0)
+    one = simulate_lpf(settings, 25.0, 0.1, speed0=19.9)
+    # u_cc = min(1.5, 25 - 19.9) = 1.5; v_req = min(max(0.001, 20.05), 19.9 + 0.26) = 20.05;
+    # cap max(laneMaxV = 36.11, 19.45) = 36.11 does not bind (with min(36.11, 20) = 20 it would)
+    u = (20.05 - 19.9) / DT
+    assert u == pytest.approx(1.5)
+    assert one.a[0] == pytest.approx(ALPHA * u)
+    for checks in (True, False):
+        long = simulate_lpf(settings.with_changes(speed_checks=checks), 25.0, 60.0)
+        assert long.v[-1] == pytest.approx(25.0, abs=1e-6)
+
+
+def test_speed_modes_differ_when_the_desired_speed_drops():
+    # laneMaxV (the previous desired speed) caps the requested speed only with speed checks:
+    # at 30 m/s with desired 10 m/s (and laneMaxV = 10 from the step before) the cap is
+    # max(10, 30 - 0.45) = 29.55 against the CC's own 30 - 0.15 = 29.85
+    settings = SumoCC.passenger(lane_speed_limit=10.0)
+    with_checks = simulate_lpf(settings, 10.0, 0.1, speed0=30.0)
+    without = simulate_lpf(settings.with_changes(speed_checks=False), 10.0, 0.1, speed0=30.0)
+    assert with_checks.a[0] == pytest.approx(ALPHA * -4.5)
+    assert without.a[0] == pytest.approx(ALPHA * -1.5)
 
 
 def test_lane_max_lags_the_desired_speed_by_one_step():
@@ -207,20 +216,30 @@ def test_first_step_uses_the_lane_speed_limit():
 
 def test_speed_never_negative():
     # braking hard (a_prev = -4.5) at 0.3 m/s with desired 0
-    run = simulate_lpf(SumoCC.passenger(), 0.0, 0.2, speed0=0.3, accel0=-4.5)
-    # step 0: u_cc = -(0.3 - 0) = -0.3; v_req = 0.27; cap max(13.89, max(0, -0.15)) does not bind
-    # u = -0.3; a0 = -0.3/6 + (5/6)(-4.5) = -3.8; v1 = max(0, 0.3 - 0.38) = 0
-    a0 = ALPHA * -0.3 + (1 - ALPHA) * -4.5
-    # step 1: v = 0, u_cc = 0, u = 0; a1 = (5/6)(-3.8) = -3.1667; v2 = max(0, -0.3167) = 0
-    a1 = (1 - ALPHA) * a0
-    assert a0 == pytest.approx(-3.8)
-    np.testing.assert_allclose(run.a, [a0, a1], rtol=1e-12)
-    np.testing.assert_array_equal(run.v[1:], [0.0, 0.0])
+    run = simulate_lpf(SumoCC.passenger(), 0.0, 0.3, speed0=0.3, accel0=-4.5)
+    # step 0: u_cc = -(0.3 - 0) = -0.3; v_req = min(max(0.001, 0.27), 0.56) = 0.27; cap
+    # max(13.89, max(0, -0.15)) does not bind; u = -0.3; lag -0.3/6 + (5/6)(-4.5) = -3.8;
+    # v1 = max(0, 0.3 - 0.38) = 0; SUMO reports (and the lag keeps) (0 - 0.3)/0.1 = -3
+    lag0 = ALPHA * -0.3 + (1 - ALPHA) * -4.5
+    assert lag0 == pytest.approx(-3.8)
+    a0 = (0.0 - 0.3) / DT
+    # step 1: v = 0, u_cc = 0; v_req = max(0.001, 0) = 0.001, but laneMaxV = 0 (step 0's
+    # desired): cap max(0, max(0, -0.45)) = 0 -> u = 0; lag (5/6)(-3) = -2.5; v2 = 0, a1 = 0
+    # step 2: a_prev = 0, u = 0 -> a2 = 0: the car is at rest
+    np.testing.assert_allclose(run.a, [a0, 0.0, 0.0], rtol=1e-12)
+    np.testing.assert_array_equal(run.v[1:], [0.0, 0.0, 0.0])
+    # without speed checks the 0.001 m/s floor of the requested speed (SUMO's NUMERICAL_EPS)
+    # is not capped: step 1 u = 0.01, lag 0.01/6 - 2.5 < 0 -> v2 = 0, a1 = 0; step 2
+    # u = 0.01, a2 = 0.01/6 -> v3 = 0.001/6: a CC vehicle told to stop creeps at up to 1 mm/s
+    free = simulate_lpf(SumoCC.passenger(speed_checks=False), 0.0, 0.3, speed0=0.3, accel0=-4.5)
+    np.testing.assert_allclose(free.a[:2], [a0, 0.0], rtol=1e-12)
+    assert free.v[3] == pytest.approx(ALPHA * 0.01 * DT, rel=1e-9)
+    assert simulate_lpf(SumoCC.passenger(speed_checks=False), 0.0, 30.0).v[-1] == pytest.approx(0.001, rel=1e-6)
     # long runs, both flavours, stopping from speed with a hard previous deceleration
     for settings in (SumoCC.passenger(), SumoCC.truck(speed_checks=False), ThesisLPF.car(), ThesisLPF.truck()):
         long = simulate_lpf(settings, lambda t: 0.0 if t < 20.0 else 5.0, 40.0, speed0=2.0, accel0=-4.0)
         assert np.all(long.v >= 0.0)
-        assert long.v[150] == 0.0
+        assert long.v[150] <= 0.001
         assert long.v[-1] == pytest.approx(5.0, abs=1e-3)
 
 
