@@ -136,6 +136,201 @@ def initial_state(model: VehicleModel, case: DrivingCase) -> tuple[np.ndarray, i
     return np.array([s0, 0.0, 0.0]), model.params.launch.start_gear
 
 
+class ClosedLoop:
+    """The closed loop of :func:`run_closed_loop`, stepped from outside (e.g. by a SUMO co-simulation).
+
+    :meth:`sample` lets the controller act at the current sample and records it;
+    :meth:`advance` integrates the plant a number of ``plant_dt`` steps under the held
+    command; :meth:`result` builds the :class:`ClosedLoopResult`. Driving it as
+    :func:`run_closed_loop` does (``sample``, then ``advance(substeps)``, until ``done``)
+    gives the same result, value for value; a caller may split the ``substeps`` of a sample
+    into several ``advance`` calls (reading :attr:`x` in between) without changing it.
+
+    Parameters are those of :func:`run_closed_loop`.
+    """
+
+    def __init__(
+        self, model: VehicleModel, controller: Controller, case: DrivingCase, plant_dt: float = 0.01, method: str = "rk"
+    ):
+        ts = controller.sample_time
+        substeps = round(ts / plant_dt)
+        if substeps < 1 or abs(substeps * plant_dt - ts) > 1e-9 * ts:
+            raise ValueError(f"run_closed_loop: sample time {ts} s must be a whole multiple of plant_dt = {plant_dt} s")
+        self.model, self.controller, self.case = model, controller, case
+        self.plant_dt, self.sample_time, self.substeps = plant_dt, ts, substeps
+        self.plant = Plant(model, plant_dt, method, case.grade, case.wind)
+        x, gear = initial_state(model, case)
+        self.x = x
+        """Plant state ``[s, v, load]`` now."""
+        self.gearbox = Gearbox(model.params, gear, full_load=model.full_load_torque)
+        controller.reset()
+        self.samples = int(math.floor(case.duration / ts + 1e-9))
+        """Index of the last sample (``samples + 1`` samples in all)."""
+        n = self.samples
+        self._rows = {key: np.zeros(n + 1) for key in _ROWS}
+        self._statuses: list[str] = []
+        self._previous = (float(x[2]), 0.0)
+        self._command: Command | None = None
+        self.k = 0
+        """Index of the next sample to take."""
+        self._substep = 0
+        self.status, self.message, self._last = "finished", f"simulated {case.duration} s", n
+
+    @property
+    def done(self) -> bool:
+        """Whether the run is over (last sample taken, or the plant failed)."""
+        return self.status == "failed" or self.k > self.samples
+
+    @property
+    def time(self) -> float:
+        """Simulated time of the plant state :attr:`x` [s]."""
+        return (self.k - 1) * self.sample_time + self._substep * self.plant_dt if self.k else 0.0
+
+    def sample(self) -> Command:
+        """Let the controller act at sample ``k`` on the current state; record and return its command."""
+        if self.done:
+            raise RuntimeError("ClosedLoop.sample: the run is over")
+        if self.k and self._substep != self.substeps:
+            raise RuntimeError(
+                f"ClosedLoop.sample: the plant advanced {self._substep} of {self.substeps} steps since the last sample"
+            )
+        k, x, case, controller, gearbox = self.k, self.x, self.case, self.controller, self.gearbox
+        t = k * self.sample_time
+        preview = case.preview(t, x[0], x[1], self.sample_time, controller.horizon)
+        command = controller.step(Observation(t, x.copy(), gearbox.gear, self._previous, preview, case.payload))
+        _check_command(command, controller, t)
+        rows = self._rows
+        for key, value in (
+            ("t", t),
+            ("s", x[0]),
+            ("v", x[1]),
+            ("load", x[2]),
+            ("v_ref", preview.speed_ref[0]),
+            ("throttle", command.throttle),
+            ("brake", command.brake),
+            ("gear", gearbox.gear),
+            ("ratio", gearbox.ratio),
+            ("shift", gearbox.shift_factor),
+            ("solve_time", command.solve_time),
+            ("fallback", bool(command.fallback)),
+            ("grade", case.grade(x[0])),
+            ("wind", case.wind(t)),
+        ):
+            rows[key][k] = value
+        self._statuses.append(command.status)
+        self._previous = (command.throttle, command.brake)
+        self._command = command
+        self.k += 1
+        self._substep = 0
+        return command
+
+    def advance(self, steps: int | None = None) -> np.ndarray:
+        """Integrate the plant ``steps`` plant steps (default: the rest of the sample) under the held command.
+
+        Returns the new state :attr:`x`; on a non-finite state the run is marked failed.
+        """
+        if self._command is None or self.done:
+            raise RuntimeError("ClosedLoop.advance: take a sample first (and not after the last one)")
+        steps = self.substeps - self._substep if steps is None else steps
+        if steps < 0 or self._substep + steps > self.substeps:
+            raise ValueError(
+                f"ClosedLoop.advance: steps = {steps}: at most {self.substeps - self._substep} left in this sample"
+            )
+        command, case, gearbox = self._command, self.case, self.gearbox
+        t = (self.k - 1) * self.sample_time
+        x = self.x
+        for j in range(self._substep, self._substep + steps):
+            tj = t + j * self.plant_dt
+            gearbox.update(x[1], command.throttle, self.plant_dt)
+            x = self.plant.step(
+                x, command.throttle, command.brake, case.payload, gearbox.ratio, gearbox.shift_factor, tj
+            )
+            x[1] = max(x[1], 0.0)
+            x[2] = min(max(x[2], 0.0), 1.0)
+        self._substep += steps
+        self.x = x
+        if self._substep == self.substeps and not np.all(np.isfinite(x)):
+            self.status, self.message, self._last = (
+                "failed",
+                f"non-finite plant state at t = {t + self.sample_time:.2f} s",
+                self.k - 1,
+            )
+        return x
+
+    def result(self) -> ClosedLoopResult:
+        """The :class:`ClosedLoopResult` of the samples taken so far."""
+        last = min(self._last, self.k - 1)
+        model, case, ts = self.model, self.case, self.sample_time
+        rows = {key: val[: last + 1] for key, val in self._rows.items()}
+        statuses = self._statuses[: last + 1]
+        xs = np.vstack([rows["s"], rows["v"], rows["load"]])
+        us = np.vstack([rows["throttle"], rows["brake"]])
+        d = np.vstack([rows["grade"], rows["wind"], np.full(last + 1, case.payload)])
+        out = model.outputs.map(last + 1)(
+            xs, us, d, rows["ratio"][None, :], rows["shift"][None, :], rows["gear"][None, :]
+        )
+        outputs = {name: np.array(val).ravel() for name, val in zip(OUTPUT_NAMES, out)}
+        a = outputs["acceleration"]
+        series = {
+            "t": rows["t"],
+            "s": rows["s"],
+            "v": rows["v"],
+            "v_ref": rows["v_ref"],
+            "a": a,
+            "jerk": np.concatenate([[0.0], np.diff(a) / ts]),
+            "throttle": rows["throttle"],
+            "brake": rows["brake"],
+            "gear": rows["gear"].astype(int),
+            "engine_speed": outputs["engine_speed"],
+            "engine_torque": outputs["engine_torque"],
+            "fuel_rate": outputs["fuel_rate"],
+            "solve_time": rows["solve_time"],
+            "solver_status": np.array(statuses, dtype=object),
+            "wheel_power": outputs["wheel_power"],
+            "fallback": rows["fallback"].astype(bool),
+        }
+        metrics = result_metrics(series, case, model)
+        status = self.status
+        return ClosedLoopResult(self.controller.name, series, metrics, status != "failed", status, self.message)
+
+
+_ROWS = (
+    "t",
+    "s",
+    "v",
+    "load",
+    "v_ref",
+    "throttle",
+    "brake",
+    "gear",
+    "ratio",
+    "shift",
+    "solve_time",
+    "fallback",
+    "grade",
+    "wind",
+)
+
+
+def result_metrics(series: dict[str, np.ndarray], case: DrivingCase, model: VehicleModel) -> dict[str, float]:
+    """The metrics (:data:`mpc.metrics.METRIC_NAMES`) of closed-loop time series on ``case``."""
+    return compute_metrics(
+        series["t"],
+        series["v"],
+        series["v_ref"],
+        series["a"],
+        series["throttle"],
+        series["brake"],
+        series["wheel_power"],
+        series["fuel_rate"],
+        series["solve_time"],
+        series["fallback"],
+        case.comfort.accel,
+        case.comfort.decel,
+        model.params.fuel.density,
+    )
+
+
 def run_closed_loop(
     model: VehicleModel,
     controller: Controller,
@@ -162,116 +357,15 @@ def run_closed_loop(
     -------
     ClosedLoopResult
     """
-    ts = controller.sample_time
-    substeps = round(ts / plant_dt)
-    if substeps < 1 or abs(substeps * plant_dt - ts) > 1e-9 * ts:
-        raise ValueError(f"run_closed_loop: sample time {ts} s must be a whole multiple of plant_dt = {plant_dt} s")
-    plant = Plant(model, plant_dt, method, case.grade, case.wind)
-    x, gear = initial_state(model, case)
-    gearbox = Gearbox(model.params, gear, full_load=model.full_load_torque)
-    controller.reset()
-    n = int(math.floor(case.duration / ts + 1e-9))
-    rows = {
-        k: np.zeros(n + 1)
-        for k in (
-            "t",
-            "s",
-            "v",
-            "load",
-            "v_ref",
-            "throttle",
-            "brake",
-            "gear",
-            "ratio",
-            "shift",
-            "solve_time",
-            "fallback",
-            "grade",
-            "wind",
-        )
-    }
-    statuses = []
-    previous = (float(x[2]), 0.0)
-    status, message, last = "finished", f"simulated {case.duration} s", n
-    for k in range(n + 1):
-        t = k * ts
-        preview = case.preview(t, x[0], x[1], ts, controller.horizon)
-        command = controller.step(Observation(t, x.copy(), gearbox.gear, previous, preview, case.payload))
-        _check_command(command, controller, t)
-        for key, value in (
-            ("t", t),
-            ("s", x[0]),
-            ("v", x[1]),
-            ("load", x[2]),
-            ("v_ref", preview.speed_ref[0]),
-            ("throttle", command.throttle),
-            ("brake", command.brake),
-            ("gear", gearbox.gear),
-            ("ratio", gearbox.ratio),
-            ("shift", gearbox.shift_factor),
-            ("solve_time", command.solve_time),
-            ("fallback", bool(command.fallback)),
-            ("grade", case.grade(x[0])),
-            ("wind", case.wind(t)),
-        ):
-            rows[key][k] = value
-        statuses.append(command.status)
-        previous = (command.throttle, command.brake)
+    loop = ClosedLoop(model, controller, case, plant_dt, method)
+    while not loop.done:
+        loop.sample()
         if progress:
-            progress(k + 1, n + 1)
-        if k == n:
+            progress(loop.k, loop.samples + 1)
+        if loop.done:
             break
-        for j in range(substeps):
-            tj = t + j * plant_dt
-            gearbox.update(x[1], command.throttle, plant_dt)
-            x = plant.step(x, command.throttle, command.brake, case.payload, gearbox.ratio, gearbox.shift_factor, tj)
-            x[1] = max(x[1], 0.0)
-            x[2] = min(max(x[2], 0.0), 1.0)
-        if not np.all(np.isfinite(x)):
-            status, message, last = "failed", f"non-finite plant state at t = {t + ts:.2f} s", k
-            break
-    rows = {key: val[: last + 1] for key, val in rows.items()}
-    statuses = statuses[: last + 1]
-    xs = np.vstack([rows["s"], rows["v"], rows["load"]])
-    us = np.vstack([rows["throttle"], rows["brake"]])
-    d = np.vstack([rows["grade"], rows["wind"], np.full(last + 1, case.payload)])
-    out = model.outputs.map(last + 1)(xs, us, d, rows["ratio"][None, :], rows["shift"][None, :], rows["gear"][None, :])
-    outputs = {name: np.array(val).ravel() for name, val in zip(OUTPUT_NAMES, out)}
-    a = outputs["acceleration"]
-    series = {
-        "t": rows["t"],
-        "s": rows["s"],
-        "v": rows["v"],
-        "v_ref": rows["v_ref"],
-        "a": a,
-        "jerk": np.concatenate([[0.0], np.diff(a) / ts]),
-        "throttle": rows["throttle"],
-        "brake": rows["brake"],
-        "gear": rows["gear"].astype(int),
-        "engine_speed": outputs["engine_speed"],
-        "engine_torque": outputs["engine_torque"],
-        "fuel_rate": outputs["fuel_rate"],
-        "solve_time": rows["solve_time"],
-        "solver_status": np.array(statuses, dtype=object),
-        "wheel_power": outputs["wheel_power"],
-        "fallback": rows["fallback"].astype(bool),
-    }
-    metrics = compute_metrics(
-        series["t"],
-        series["v"],
-        series["v_ref"],
-        a,
-        series["throttle"],
-        series["brake"],
-        series["wheel_power"],
-        series["fuel_rate"],
-        series["solve_time"],
-        series["fallback"],
-        case.comfort.accel,
-        case.comfort.decel,
-        model.params.fuel.density,
-    )
-    return ClosedLoopResult(controller.name, series, metrics, status != "failed", status, message)
+        loop.advance()
+    return loop.result()
 
 
 def _check_command(command: Command, controller: Controller, t: float) -> None:
