@@ -47,9 +47,42 @@ def run_lpf(
     start = time.perf_counter()
     lpf = simulate_lpf(settings, case.reference, case.duration, speed0=case.speed0, position0=case.position0,
                        by_position=True)
-    t, v, s = lpf.t, lpf.v, lpf.s
-    a = np.append(lpf.a, lpf.a[-1] if len(lpf.a) else 0.0)
-    step_time = (time.perf_counter() - start) / max(len(t) - 1, 1)
+    step_time = (time.perf_counter() - start) / max(len(lpf.t) - 1, 1)
+    return cost_trajectory(model, case, lpf.t, lpf.v, lpf.s, lpf.a, settings.dt, step_time, name, "LPF")
+
+
+def cost_trajectory(
+    model: VehicleModel,
+    case: DrivingCase,
+    t: np.ndarray,
+    v: np.ndarray,
+    s: np.ndarray,
+    a: np.ndarray,
+    dt: float,
+    step_time: float,
+    name: str,
+    label: str,
+) -> ClosedLoopResult:
+    """Cost a kinematic speed trajectory on ``model`` by quasi-static inversion (module docstring).
+
+    Parameters
+    ----------
+    model : VehicleModel
+    case : DrivingCase
+    t, v, s : numpy.ndarray
+        Times [s], speeds [m/s] and positions [m] of the ``n`` samples.
+    a : numpy.ndarray
+        Acceleration [m/s²] over each step (``n - 1`` values; the last is held at the end).
+    dt : float
+        Step length [s].
+    step_time : float
+        Computation time per step [s], reported as ``solve_time``.
+    name : str
+        Name of the result (the column of the metrics table).
+    label : str
+        What produced the trajectory, for the result's message (``"LPF"``, ``"SUMO CC"``).
+    """
+    a = np.append(a, a[-1] if len(a) else 0.0)
     fmap = ForceMap(model)
     names = model.outputs.name_out()
     _, gear0 = initial_state(model, case)
@@ -62,7 +95,7 @@ def run_lpf(
     statuses = []
     throttle = 0.0
     for k in range(n):
-        gearbox.update(v[k], throttle, settings.dt if k else 0.0)
+        gearbox.update(v[k], throttle, dt if k else 0.0)
         gear = gearbox.gear
         grade, wind = float(case.grade(s[k])), float(case.wind(t[k]))
         f0, f1, m_eff = fmap.force_range(v[k], gear, case.payload)
@@ -85,7 +118,6 @@ def run_lpf(
         series["wheel_power"][k] = needed * v[k]
         gears[k] = gear
     v_ref = np.array([case.reference(ti, si) for ti, si in zip(t, s)], dtype=float)
-    dt = settings.dt
     full = {
         "t": t,
         "s": s,
@@ -120,5 +152,5 @@ def run_lpf(
         model.params.fuel.density,
     )
     infeasible = statuses.count("infeasible")
-    message = f"LPF trajectory of {case.duration} s; the vehicle cannot deliver it at {infeasible} of {n} samples"
+    message = f"{label} trajectory of {case.duration} s; the vehicle cannot deliver it at {infeasible} of {n} samples"
     return ClosedLoopResult(name, full, metrics, True, "finished", message)

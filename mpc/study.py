@@ -176,22 +176,29 @@ def run_scenario(
     case = driving_case(scenario)
     results = {}
     for name in names:
-        table = scenario.controllers[name]
         report = (lambda done, total, label=name: progress(label, done, total)) if progress else None
         if name == "lpf":
-            results[name] = run_lpf(model, case, lpf_settings(scenario, table))
+            results[name] = run_lpf(model, case, lpf_settings(scenario, scenario.controllers[name]))
             continue
-        pi_table = scenario.controllers.get("pi", {})
-        if name == "pi":
-            controller = PIController(model, _pi_settings(scenario, model, table, case.comfort))
-        else:
-            fallback = _pi_settings(scenario, model, pi_table, case.comfort)
-            settings = _settings(
-                scenario, "mpc", MPCSettings, table, {"sample_time": scenario.sample_time, "comfort": case.comfort}
-            )
-            controller = MPCController(model, settings, fallback)
-        results[name] = run_closed_loop(model, controller, case, progress=report)
+        results[name] = run_closed_loop(model, build_controller(scenario, model, name), case, progress=report)
     return results
+
+
+def build_controller(scenario: Scenario, model: VehicleModel, name: str) -> MPCController | PIController:
+    """The feedback controller ``name`` (``"mpc"`` or ``"pi"``) as the scenario configures it.
+
+    The scenario's sample time and comfort limits apply; the MPC's fallback is a PI tuned
+    like the scenario's PI. Raises :class:`ScenarioFileError` for a bad setting.
+    """
+    comfort = driving_case(scenario).comfort
+    table = scenario.controllers.get(name, {})
+    if name == "pi":
+        return PIController(model, _pi_settings(scenario, model, table, comfort))
+    if name != "mpc":
+        raise ValueError(f"build_controller: name = {name!r}: must be 'mpc' or 'pi'")
+    fallback = _pi_settings(scenario, model, scenario.controllers.get("pi", {}), comfort)
+    settings = _settings(scenario, "mpc", MPCSettings, table, {"sample_time": scenario.sample_time, "comfort": comfort})
+    return MPCController(model, settings, fallback)
 
 
 def _run_open_loop(scenario: Scenario, model: VehicleModel) -> dict[str, tuple[SimulationResult, object]]:
