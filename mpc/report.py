@@ -26,7 +26,7 @@ from mpc.closed_loop import SERIES, ClosedLoopResult
 from mpc.metrics import METRIC_NAMES
 from scenarios.scenario import Scenario
 
-COLORS = {"mpc": "tab:blue", "pi": "tab:orange", "lpf": "tab:green"}
+COLORS = {"mpc": "tab:blue", "pi": "tab:orange", "lpf": "tab:green", "sumo_cc": "tab:red"}
 METRIC_LABELS = {
     "rms_speed_error_mps": "RMS speed error [m/s]",
     "fuel_l_per_100km": "fuel [l/100 km]",

@@ -138,3 +138,15 @@ def test_the_cases_exercise_what_they_name():
 def test_sumo_cc_refuses_a_departure_faster_than_the_lane():
     with pytest.raises(ValueError, match="speed0"):
         run_sumo_cc(SumoCC.passenger(lane_speed_limit=10.0), 10.0, 1.0, speed0=12.0)
+
+
+def test_bundled_network_is_what_netconvert_makes(tmp_path):
+    # the committed road.net.xml is netconvert's output for the committed node and edge files
+    # (the generated header comment carries a date and paths, so it is left out)
+    from models.sumo_cc import build_network, bundled_network
+
+    def body(path):
+        text = path.read_text(encoding="utf-8")
+        return text[text.index("<net ") :]
+
+    assert body(build_network(tmp_path)) == body(bundled_network())
