@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 from models.errors import SpeedmpcError
+from mpc.sumo_command import add_sumo_command
 
 
 def _progress(message: str) -> None:
@@ -234,6 +235,7 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--out", metavar="DIR", help="output folder (default: build/c/<scenario>)")
     export.add_argument("--build", action="store_true", help="also build it with make and run the example")
     export.set_defaults(handler=_export_c)
+    add_sumo_command(commands)
     return parser
 
 

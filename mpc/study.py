@@ -139,15 +139,11 @@ def lpf_settings(scenario: Scenario, table: dict) -> SumoCC | ThesisLPF:
 
 
 def mpc_settings(scenario: Scenario, model: VehicleModel) -> tuple[MPCSettings, PISettings]:
-    """The MPC settings of a scenario's ``[controllers.mpc]`` and the PI settings of its fallback."""
-    if "mpc" not in scenario.controllers:
-        raise ScenarioFileError(
-            scenario.path, "controllers", list(scenario.controllers), "a [controllers.mpc] table for the MPC"
-        )
+    """The MPC settings of a scenario's ``[controllers.mpc]`` (defaults if absent) and its PI fallback's."""
     comfort = driving_case(scenario).comfort
     fallback = _pi_settings(scenario, model, scenario.controllers.get("pi", {}), comfort)
     fixed = {"sample_time": scenario.sample_time, "comfort": comfort}
-    return _settings(scenario, "mpc", MPCSettings, scenario.controllers["mpc"], fixed), fallback
+    return _settings(scenario, "mpc", MPCSettings, scenario.controllers.get("mpc", {}), fixed), fallback
 
 
 def run_scenario(
@@ -188,17 +184,27 @@ def run_scenario(
     case = driving_case(scenario)
     results = {}
     for name in names:
-        table = scenario.controllers[name]
         report = (lambda done, total, label=name: progress(label, done, total)) if progress else None
         if name == "lpf":
-            results[name] = run_lpf(model, case, lpf_settings(scenario, table))
+            results[name] = run_lpf(model, case, lpf_settings(scenario, scenario.controllers[name]))
             continue
-        if name == "pi":
-            controller = PIController(model, _pi_settings(scenario, model, table, case.comfort))
-        else:
-            controller = MPCController(model, *mpc_settings(scenario, model))
-        results[name] = run_closed_loop(model, controller, case, progress=report)
+        results[name] = run_closed_loop(model, build_controller(scenario, model, name), case, progress=report)
     return results
+
+
+def build_controller(scenario: Scenario, model: VehicleModel, name: str) -> MPCController | PIController:
+    """The feedback controller ``name`` (``"mpc"`` or ``"pi"``) as the scenario configures it.
+
+    The scenario's sample time and comfort limits apply; the MPC's fallback is a PI tuned
+    like the scenario's PI. Raises :class:`ScenarioFileError` for a bad setting.
+    """
+    comfort = driving_case(scenario).comfort
+    table = scenario.controllers.get(name, {})
+    if name == "pi":
+        return PIController(model, _pi_settings(scenario, model, table, comfort))
+    if name != "mpc":
+        raise ValueError(f"build_controller: name = {name!r}: must be 'mpc' or 'pi'")
+    return MPCController(model, *mpc_settings(scenario, model))
 
 
 def _run_open_loop(scenario: Scenario, model: VehicleModel) -> dict[str, tuple[SimulationResult, object]]:
