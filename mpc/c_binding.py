@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import ctypes
 import subprocess
+import tempfile
 import time
 from pathlib import Path
 
@@ -106,6 +107,56 @@ def run_example(directory: str | Path) -> str:
     if done.returncode != 0:
         raise SpeedmpcError(f"{program} failed: {done.stderr.strip()}")
     return done.stdout.strip()
+
+
+def replay_in_c(directory: str | Path, observations, horizon: int) -> dict[str, np.ndarray]:
+    """Feed observations to a built export's ``speedmpc_replay``: every step timed in C.
+
+    Parameters
+    ----------
+    directory : str or Path
+        A built export folder.
+    observations : sequence of Observation
+        The inputs, in the order a controller would see them (warm starts carry over).
+    horizon : int
+        The exported controller's horizon N.
+
+    Returns
+    -------
+    dict of numpy.ndarray
+        ``throttle``, ``brake``, ``status`` (names), ``source``, ``iterations`` and
+        ``step_time`` [s] per step.
+    """
+    program = Path(directory) / "speedmpc_replay"
+    if not program.exists():
+        raise SpeedmpcError(f"{program} is not built: run make -C {directory}")
+    n = horizon
+    header = ["speed", "load", "previous_throttle", "previous_brake", "payload", "gear"]
+    header += [f"speed_ref_{k}" for k in range(n + 1)] + [f"grade_{k}" for k in range(n)]
+    header += [f"headwind_{k}" for k in range(n)] + [f"speed_limit_{k}" for k in range(n + 1)]
+    rows = [",".join(header)]
+    for o in observations:
+        p = o.preview
+        limit = np.full(n + 1, np.inf) if p.speed_limit is None else p.speed_limit[: n + 1]
+        values = [o.state[1], o.state[2], o.previous[0], o.previous[1], o.payload, o.gear]
+        values += [*p.speed_ref[: n + 1], *p.grade[:n], *p.headwind[:n], *limit]
+        rows.append(",".join(repr(float(v)) for v in values))
+    with tempfile.TemporaryDirectory() as tmp:
+        inputs, outputs = Path(tmp) / "inputs.csv", Path(tmp) / "commands.csv"
+        inputs.write_text("\n".join(rows) + "\n")
+        done = subprocess.run([str(program.resolve()), str(inputs), str(outputs)], capture_output=True, text=True)
+        if done.returncode != 0:
+            raise SpeedmpcError(f"{program} failed: {done.stderr.strip()}")
+        table = np.genfromtxt(outputs, delimiter=",", names=True)
+    table = np.atleast_1d(table)
+    return {
+        "throttle": table["throttle"],
+        "brake": table["brake"],
+        "status": np.array([STATUS_NAMES[int(code)] for code in table["status"]]),
+        "source": np.array([SOURCES[int(code)] for code in table["source"]]),
+        "iterations": table["iterations"].astype(int),
+        "step_time": table["step_time_us"] * 1e-6,
+    }
 
 
 def _load(directory: str | Path) -> ctypes.CDLL:

@@ -40,7 +40,15 @@ from mpc.nmpc import REFERENCE_SHAPING, RTI_GAP_TOLERANCE, MPCSettings, SpeedTra
 from mpc.study import driving_case, mpc_settings
 from scenarios.scenario import Scenario
 
-SOURCE_FILES = ("speedmpc.h", "speedmpc.c", "speedmpc_plant.h", "speedmpc_plant.c", "main.c", "Makefile")
+SOURCE_FILES = (
+    "speedmpc.h",
+    "speedmpc.c",
+    "speedmpc_plant.h",
+    "speedmpc_plant.c",
+    "main.c",
+    "replay.c",
+    "Makefile",
+)
 """Fixed sources copied into every export."""
 BOUND_TOLERANCE = 1e-6
 """How far outside its bounds an iterate may lie and still be applied (as the Python controller)."""
@@ -98,7 +106,32 @@ def export_c(scenario: Scenario, directory: str | Path) -> ExportedController:
             settings.solver,
             "sqp or rti for export-c (IPOPT is not code-generable)",
         )
-    case = driving_case(scenario)
+    return export_controller(model, settings, driving_case(scenario), directory, scenario.name)
+
+
+def export_controller(
+    model: VehicleModel, settings: MPCSettings, case: DrivingCase, directory: str | Path, label: str
+) -> ExportedController:
+    """Generate the C sources of an MPC and its plant on a driving case into ``directory``.
+
+    Parameters
+    ----------
+    model : VehicleModel
+    settings : MPCSettings
+        Solver ``sqp`` or ``rti``.
+    case : DrivingCase
+        Road, wind, payload, initial state and reference of the plant and the example.
+    directory : str or Path
+        Output folder; replaced as a whole once every file is written.
+    label : str
+        Name of the export in its README and headers.
+
+    Returns
+    -------
+    ExportedController
+    """
+    if settings.solver not in ("sqp", "rti"):
+        raise ValueError(f"export_controller: solver = {settings.solver!r}: must be 'sqp' or 'rti'")
     ocp = SpeedTrackingOCP(model, settings, symbolic="MX")
     plant = Plant(model, PLANT_DT, "rk", case.grade, case.wind)
     directory = Path(directory)
@@ -108,18 +141,17 @@ def export_c(scenario: Scenario, directory: str | Path) -> ExportedController:
         staging.mkdir()
         functions = _functions(model, ocp, plant, case)
         _generate(functions, staging)
-        config_h, config_c = _config(scenario, model, ocp, case, functions)
+        config_h, config_c = _config(label, model, ocp, case, functions)
         (staging / "speedmpc_config.h").write_text(config_h)
         (staging / "speedmpc_config.c").write_text(config_c)
         sources = resources.files("mpc") / "c_export"
         for name in SOURCE_FILES:
             (staging / name).write_text(sources.joinpath(name).read_text())
         readme = string.Template(sources.joinpath("README.md.in").read_text())
-        (staging / "README.md").write_text(readme.substitute(_readme_fields(scenario, ocp, case)))
+        (staging / "README.md").write_text(readme.substitute(_readme_fields(label, model, ocp, case)))
         _write_reference(case, staging / "reference.csv")
         if directory.exists():
-            old = Path(tmp) / "previous"
-            directory.rename(old)
+            directory.rename(Path(tmp) / "previous")
         staging.rename(directory)
     files = tuple(sorted(p.name for p in directory.iterdir()))
     return ExportedController(directory, files, settings, ocp.iteration_cap)
@@ -189,7 +221,7 @@ def _work_sizes(functions: list[ca.Function]) -> tuple[int, int, int, int]:
 
 
 def _config(
-    scenario: Scenario, model: VehicleModel, ocp: SpeedTrackingOCP, case: DrivingCase, functions: dict
+    label: str, model: VehicleModel, ocp: SpeedTrackingOCP, case: DrivingCase, functions: dict
 ) -> tuple[str, str]:
     s, params = ocp.settings, model.params
     c = s.comfort
@@ -242,7 +274,7 @@ def _config(
     for prefix, (arg, res, iw, w) in sizes.items():
         defines.update({f"{prefix}SZ_ARG": arg, f"{prefix}SZ_RES": res, f"{prefix}SZ_IW": iw, f"{prefix}SZ_W": w})
     lines = [
-        f"/* speedmpc export of scenario {scenario.name!r}: sizes, settings and vehicle data (generated). */",
+        f"/* speedmpc export {label!r}: sizes, settings and vehicle data (generated). */",
         "#ifndef SPEEDMPC_CONFIG_H",
         "#define SPEEDMPC_CONFIG_H",
         "",
@@ -272,11 +304,11 @@ def _config(
     return "\n".join(lines), source
 
 
-def _readme_fields(scenario: Scenario, ocp: SpeedTrackingOCP, case: DrivingCase) -> dict[str, str]:
+def _readme_fields(label: str, model: VehicleModel, ocp: SpeedTrackingOCP, case: DrivingCase) -> dict[str, str]:
     s = ocp.settings
     return {
-        "scenario": scenario.name,
-        "vehicle": scenario.vehicle.name,
+        "scenario": label,
+        "vehicle": model.params.name,
         "solver": s.solver,
         "horizon": str(s.horizon),
         "sample_time": f"{s.sample_time:g}",

@@ -17,7 +17,7 @@ import pytest
 from models import build_vehicle
 from models.errors import ScenarioFileError
 from mpc import nmpc
-from mpc.c_binding import STATUS_NAMES, ExportedMPCController, ExportedPlant, build_export
+from mpc.c_binding import STATUS_NAMES, ExportedMPCController, ExportedPlant, build_export, replay_in_c
 from mpc.closed_loop import PLANT_DT, initial_state, run_closed_loop
 from mpc.controller import Observation, Preview
 from mpc.export_c import export_c
@@ -88,7 +88,7 @@ def test_export_folder_and_warning_free_build(export):
     assert {"speedmpc.h", "speedmpc.c", "Makefile", "main.c", "README.md", "speedmpc_generated.c"} <= files
     assert "warning" not in export["messages"].lower()
     directory = export["exported"].directory
-    for built in ("libspeedmpc.a", "speedmpc_example", "libspeedmpc.so"):
+    for built in ("libspeedmpc.a", "speedmpc_example", "speedmpc_replay", "libspeedmpc.so"):
         assert (directory / built).exists()
     includes = {
         line.split()[1]
@@ -141,6 +141,19 @@ def test_c_commands_equal_the_default_python_controller(export):
         assert out.fallback == command.fallback
         worst = max(worst, abs(out.throttle - command.throttle), abs(out.brake - command.brake))
     assert worst <= 1e-6
+
+
+def test_replay_tool_gives_the_python_commands(export):
+    """speedmpc_replay (steps timed in a C loop) on the logged inputs of the Python closed loop."""
+    log = export["python"].log
+    replay = replay_in_c(export["exported"].directory, [o for o, _ in log], export["settings"].horizon)
+    python = np.array([[c.throttle, c.brake] for _, c in log])
+    sources = np.array([c.fallback for _, c in log])
+    # the replay has no PI: where Python applied its PI fallback, the replay returns no command
+    assert list(replay["source"]) == [("none" if f == "pi" else f) for f in sources]
+    own = sources != "pi"
+    assert np.max(np.abs(np.column_stack([replay["throttle"], replay["brake"]])[own] - python[own])) <= 1e-12
+    assert np.all(replay["step_time"] > 0)
 
 
 def test_iterations_never_exceed_the_cap(export):

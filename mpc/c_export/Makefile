@@ -1,4 +1,4 @@
-# speedmpc C export: `make` builds libspeedmpc.a and the example; `make shared` libspeedmpc.so.
+# speedmpc C export: `make` builds libspeedmpc.a, the example and the replay tool; `make shared` libspeedmpc.so.
 CC = gcc
 CFLAGS = -O2 -Wall -Wextra -fPIC
 AR = ar
@@ -9,13 +9,16 @@ HEADERS = speedmpc.h speedmpc_plant.h speedmpc_config.h speedmpc_generated.h
 
 .PHONY: all shared run clean
 
-all: libspeedmpc.a speedmpc_example
+all: libspeedmpc.a speedmpc_example speedmpc_replay
 
 libspeedmpc.a: $(OBJECTS)
 	$(AR) rcs $@ $(OBJECTS)
 
 speedmpc_example: main.o libspeedmpc.a
 	$(CC) $(CFLAGS) -o $@ main.o libspeedmpc.a $(LDLIBS)
+
+speedmpc_replay: replay.o libspeedmpc.a
+	$(CC) $(CFLAGS) -o $@ replay.o libspeedmpc.a $(LDLIBS)
 
 shared: libspeedmpc.so
 
@@ -29,4 +32,4 @@ run: speedmpc_example
 	$(CC) $(CFLAGS) -c $< -o $@
 
 clean:
-	rm -f *.o libspeedmpc.a libspeedmpc.so speedmpc_example trajectory.csv
+	rm -f *.o libspeedmpc.a libspeedmpc.so speedmpc_example speedmpc_replay trajectory.csv
