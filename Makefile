@@ -3,8 +3,9 @@ PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
-# Extras installed into .venv: the test suite uses SUMO, Dask and do-mpc when present.
-EXTRAS ?= test
+# Extras installed into .venv: the test suite uses SUMO, Dask and do-mpc when present;
+# 'bench' brings do-mpc for make bench.
+EXTRAS ?= test,bench
 
 .PHONY: demo test validate bench clean
 
@@ -27,7 +28,7 @@ validate: $(STAMP)
 
 ## bench: benchmarks against peers, measured in one run
 bench: $(STAMP)
-	$(PY) -m benchmarks.plant_vs_scipy
+	$(VENV)/bin/speedmpc bench
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

@@ -1,26 +1,38 @@
 """Plant simulation: CasADi ``cvodes`` and ``rk`` against ``scipy.integrate.solve_ivp``.
 
-A full-throttle 0-to-top-speed run of the production car (150 s, dt = 0.01 s, discrete
-gears). Accuracy is the largest speed error against a very tight reference
-(``solve_ivp`` DOP853 at rtol = atol = 1e-13). For every method the loosest setting that
-meets the target error is found, then timed; the ratio compares wall times at equal
-accuracy. Writes ``results/benchmarks/plant.json`` and prints a table.
+Two runs of the production car (dt = 0.01 s, discrete gears, the same Python stepping loop
+for every method, :func:`models.simulate.simulate`):
+
+* ``full_throttle``: full throttle from standstill to top speed (150 s);
+* ``drive_cycle``: a 30-minute drive, the throttle and brake a PI controller applied in
+  closed loop over the NEDC repeated to 1800 s, replayed open loop.
+
+Accuracy is the largest speed error against a very tight reference (``solve_ivp`` DOP853 at
+rtol = atol = 1e-13) with the same gear sequence. For every method the loosest setting that
+meets the target error is found and timed; the ratio compares wall times at equal accuracy.
+Run as a script it measures the full-throttle run and writes ``results/benchmarks/plant.json``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import platform
 import time
 from pathlib import Path
 
 import numpy as np
 
+from benchmarks.machine import machine_description
+from benchmarks.timing import timing_stats
+from models.constants import KMH
 from models.dynamics import build_vehicle
-from models.simulate import simulate
+from models.simulate import Profile, simulate
 from models.vehicle_file import load_vehicle
 from mpc.atomic import write_text
+from mpc.closed_loop import DrivingCase, run_closed_loop
+from mpc.pi import PIController
+from mpc.pi_tuning import tune_pi
+from scenarios.cycles import nedc
 
 SETTINGS = {
     "rk": [{"rk_substeps": n} for n in (1, 2, 4, 8, 16)],
@@ -29,40 +41,100 @@ SETTINGS = {
 }
 
 
-def _run(model, duration, method, settings):
+REFERENCE_TOLERANCE = 1e-13
+"""rtol = atol of the DOP853 reference run."""
+CYCLE_SAMPLE_TIME = 0.2
+"""Sample time [s] of the PI controller whose commands the drive cycle replays."""
+
+
+def _run(model, duration, method, settings, inputs):
     start = time.perf_counter()
-    result = simulate(model, duration, throttle=1.0, load0=0.0, method=method, **settings)
+    result = simulate(model, duration, method=method, **inputs, **settings)
     return result, time.perf_counter() - start
 
 
-def run(duration: float, target: float, repeats: int) -> dict:
-    """Measure every method at the loosest setting that meets ``target`` [m/s]."""
+def full_throttle_inputs() -> dict:
+    """Keyword arguments of :func:`models.simulate.simulate` for the 0-to-top-speed run."""
+    return {"throttle": 1.0, "load0": 0.0}
+
+
+def drive_cycle_inputs(model, duration: float) -> dict:
+    """Throttle and brake of a PI closed loop over the NEDC repeated to ``duration``, as functions of time.
+
+    The PI (tuned at 50 km/h, Ts = 0.2 s) drives the plant (``rk``, dt = 0.01 s) once from
+    rest; its commands are held over each sample when replayed.
+    """
+    cycle = nedc()
+    repeats = int(np.ceil(duration / cycle.duration))
+    shifted = [cycle.time[:-1] + r * cycle.duration for r in range(repeats)]
+    times = np.concatenate(shifted + [[repeats * cycle.duration]])
+    speeds = np.concatenate([cycle.speed[:-1]] * repeats + [cycle.speed[-1:]])
+    pi = PIController(model, tune_pi(model, 50 * KMH, 0.5, 60.0, CYCLE_SAMPLE_TIME).settings)
+    loop = run_closed_loop(model, pi, DrivingCase(duration, Profile(tuple(times), tuple(speeds))))
+    throttle, brake = loop.series["throttle"].copy(), loop.series["brake"].copy()
+    last = len(throttle) - 1
+
+    def held(values):
+        return lambda t: float(values[min(int(t / CYCLE_SAMPLE_TIME + 1e-9), last)])
+
+    return {"throttle": held(throttle), "brake": held(brake), "load0": 0.0}
+
+
+def run(duration: float, target: float, repeats: int, case: str = "full_throttle", progress=None) -> dict:
+    """Measure every method at the loosest setting that meets ``target`` [m/s].
+
+    Parameters
+    ----------
+    duration : float
+        Simulated time [s].
+    target : float
+        Largest speed error against the reference [m/s] a setting must meet.
+    repeats : int
+        Timed runs per method (the run that met the target is the first of them).
+    case : str
+        ``"full_throttle"`` or ``"drive_cycle"`` (see module docstring).
+    progress : callable, optional
+        Called as ``progress(message)`` before each run.
+    """
+    if case not in CASES:
+        raise ValueError(f"run: case = {case!r}: must be one of {list(CASES)}")
+    say = progress or (lambda message: None)
     model = build_vehicle(load_vehicle("car"))
-    reference, ref_time = _run(model, duration, "scipy", {"tolerance": 1e-13})
+    inputs = full_throttle_inputs() if case == "full_throttle" else drive_cycle_inputs(model, duration)
+    say(f"plant {case}: reference (DOP853 {REFERENCE_TOLERANCE:g})")
+    reference, ref_time = _run(model, duration, "scipy", {"tolerance": REFERENCE_TOLERANCE}, inputs)
     rows = {}
     for method, candidates in SETTINGS.items():
         for settings in candidates:
-            result, _ = _run(model, duration, method, settings)
+            say(f"plant {case}: {method} {settings}")
+            result, elapsed = _run(model, duration, method, settings, inputs)
             error = float(np.max(np.abs(result.v - reference.v)))
             if error <= target and np.array_equal(result.gear, reference.gear):
-                times = [_run(model, duration, method, settings)[1] for _ in range(repeats)]
-                rows[method] = {"settings": settings, "max_speed_error_mps": error, "median_s": float(np.median(times))}
+                times = [elapsed] + [_run(model, duration, method, settings, inputs)[1] for _ in range(repeats - 1)]
+                rows[method] = {"settings": settings, "max_speed_error_mps": error, "median_s": float(np.median(times)),
+                                "runs": len(times), **timing_stats(times)}
                 break
         else:
-            rows[method] = {"settings": None, "max_speed_error_mps": None, "median_s": None}
+            rows[method] = {"settings": None, "max_speed_error_mps": None, "median_s": None, "runs": 0}
     scipy_time = rows["scipy"]["median_s"]
     for row in rows.values():
         row["speedup_vs_scipy"] = scipy_time / row["median_s"] if row["median_s"] and scipy_time else None
     return {
-        "benchmark": "plant simulation, car full throttle 0-max",
+        "benchmark": f"plant simulation, car, {CASES[case]}",
         "simulated_s": duration,
         "steps": len(reference.t) - 1,
+        "gear_shifts": int(np.count_nonzero(np.diff(reference.gear))),
         "target_max_speed_error_mps": target,
-        "reference": {"method": "scipy DOP853", "tolerance": 1e-13, "wall_s": ref_time},
+        "reference": {"method": "scipy DOP853", "tolerance": REFERENCE_TOLERANCE, "wall_s": ref_time},
         "variants": rows,
-        "machine": {"python": platform.python_version(), "processor": platform.processor() or platform.machine(),
-                    "system": platform.platform()},
+        "machine": machine_description(),
     }
+
+
+CASES = {
+    "full_throttle": "full throttle 0-max",
+    "drive_cycle": "PI commands over the NEDC repeated, replayed open loop",
+}
 
 
 def main(argv=None) -> int:

@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+from benchmarks.cli import add_bench_command
 from models.errors import SpeedmpcError
 
 
@@ -201,6 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--fit", required=True, metavar="LIST", help="comma-separated figures to fit, e.g. '0-200 km/h'"
     )
     calibrate.set_defaults(handler=_calibrate)
+    add_bench_command(commands)
     return parser
 
 

@@ -1,0 +1,255 @@
+"""MPC step time: every solver on the same problem, fed the same observations.
+
+The problem is the project's car speed-tracking OCP (:class:`mpc.nmpc.SpeedTrackingOCP`,
+default :class:`mpc.nmpc.MPCSettings` except the horizon) on a closed loop of reference
+steps. A *reference variant* (speedmpc IPOPT) drives the plant once and every observation
+it saw is recorded; then every variant is replayed open loop on that observation sequence
+(:func:`run_variants`), so that each solves exactly the problems the others solve, and its
+applied commands are compared with the recorded ones.
+
+A variant is a callable ``variant(problem: StepProblem) -> VariantRun`` registered in
+:data:`VARIANTS` (see :func:`register_variant`); it returns one wall time per step, the
+command it applied at each step and how many of its solves failed. A variant that cannot
+run here raises :class:`VariantUnavailable` with the reason.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from benchmarks.timing import timing_stats
+from models.constants import KMH
+from models.dynamics import VehicleModel
+from models.simulate import Profile
+from mpc.closed_loop import DrivingCase, run_closed_loop
+from mpc.controller import Command, Controller, Observation
+from mpc.nmpc import MPCController, MPCSettings
+from mpc.pi import PISettings
+from mpc.pi_tuning import tune_pi
+
+REFERENCE_VARIANT = "speedmpc_ipopt"
+"""The variant whose closed loop is recorded and whose commands the others are checked against."""
+COMMAND_TOLERANCE = 1e-2
+"""Largest difference in throttle or brake [-] (fraction of full scale) between a variant's
+applied command and the reference variant's, at any step where both solved, for the variant
+to count as giving the same answer."""
+STEPS_CASE = ((0.0, 80.0), (10.0, 100.0), (40.0, 70.0), (70.0, 90.0))
+"""Reference steps ``(time s, speed km/h)`` of the benchmark drive (the car_steps scenario)."""
+
+
+@dataclass(frozen=True)
+class StepProblem:
+    """One MPC benchmark problem: the OCP set-up and the observations every variant is fed.
+
+    Attributes
+    ----------
+    model : VehicleModel
+    settings : MPCSettings
+        Horizon, weights and constraints; ``solver`` is each variant's own choice.
+    fallback : PISettings
+        The PI fallback of the speedmpc controllers.
+    observations : tuple of Observation
+        The recorded observations, one per sample.
+    reference_commands : numpy.ndarray
+        ``(steps, 2)`` throttle and brake the reference variant applied.
+    """
+
+    model: VehicleModel
+    settings: MPCSettings
+    fallback: PISettings
+    observations: tuple[Observation, ...]
+    reference_commands: np.ndarray
+
+    @property
+    def steps(self) -> int:
+        """Number of samples (MPC steps) in the replay."""
+        return len(self.observations)
+
+
+@dataclass
+class VariantRun:
+    """What one variant did on a :class:`StepProblem`.
+
+    Attributes
+    ----------
+    solve_times : numpy.ndarray
+        Wall time of each step [s].
+    commands : numpy.ndarray
+        ``(steps, 2)`` applied throttle and brake.
+    failed : numpy.ndarray
+        Boolean per step: the solver did not return a usable solution.
+    note : str
+        How the variant was timed or set up, for the report.
+    """
+
+    solve_times: np.ndarray
+    commands: np.ndarray
+    failed: np.ndarray
+    note: str = ""
+
+
+class VariantUnavailable(RuntimeError):
+    """A variant cannot run on this machine (e.g. an optional package is missing); the message says why."""
+
+
+class RecordingController(Controller):
+    """Wraps a controller and records every observation it is given and every command it returns.
+
+    Parameters
+    ----------
+    inner : Controller
+    """
+
+    def __init__(self, inner: Controller):
+        super().__init__(inner.sample_time, inner.horizon)
+        self.inner, self.name = inner, inner.name
+        self.observations: list[Observation] = []
+        self.commands: list[Command] = []
+
+    def reset(self) -> None:
+        self.inner.reset()
+        self.observations, self.commands = [], []
+
+    def step(self, observation: Observation) -> Command:
+        command = self.inner.step(observation)
+        self.observations.append(observation)
+        self.commands.append(command)
+        return command
+
+
+def benchmark_case(duration: float) -> DrivingCase:
+    """The benchmark drive: the car_steps reference steps on a flat road, from a cruise at 80 km/h."""
+    times = [t for t, _ in STEPS_CASE]
+    speeds = [v * KMH for _, v in STEPS_CASE]
+    # steps as a piecewise-linear profile with 10 ms edges
+    x, y = [times[0]], [speeds[0]]
+    for t, v in zip(times[1:], speeds[1:]):
+        x += [t, t + 0.01]
+        y += [y[-1], v]
+    return DrivingCase(duration, Profile(tuple(x), tuple(y)), speed0=speeds[0])
+
+
+def build_problem(model: VehicleModel, horizon: int, duration: float) -> StepProblem:
+    """Record the reference variant's closed loop on :func:`benchmark_case` and return the problem.
+
+    Parameters
+    ----------
+    model : VehicleModel
+    horizon : int
+        Shooting intervals N.
+    duration : float
+        Length of the closed loop [s] (``duration / 0.2 + 1`` steps).
+    """
+    settings = MPCSettings(horizon=horizon, solver="ipopt")
+    fallback = tune_pi(model, 80 * KMH, 0.5, 60.0, settings.sample_time, comfort=settings.comfort).settings
+    recorder = RecordingController(MPCController(model, settings, fallback))
+    run_closed_loop(model, recorder, benchmark_case(duration))
+    commands = np.array([[c.throttle, c.brake] for c in recorder.commands])
+    return StepProblem(model, settings, fallback, tuple(recorder.observations), commands)
+
+
+def speedmpc_variant(solver: str) -> Callable[[StepProblem], VariantRun]:
+    """A variant running :class:`mpc.nmpc.MPCController` with ``solver``, timing each ``step`` call.
+
+    The time includes everything the controller does per sample (reference shaping,
+    parameters, warm start, the solve, status and bound checks).
+    """
+
+    def run(problem: StepProblem) -> VariantRun:
+        settings = dataclasses.replace(problem.settings, solver=solver)
+        controller = MPCController(problem.model, settings, problem.fallback)
+        controller.reset()
+        times, commands, failed = [], [], []
+        for observation in problem.observations:
+            start = time.perf_counter()
+            command = controller.step(observation)
+            times.append(time.perf_counter() - start)
+            commands.append((command.throttle, command.brake))
+            failed.append(command.status != "ok")
+        return VariantRun(np.array(times), np.array(commands), np.array(failed),
+                          f"MPCController.step, solver={solver!r}, wall time per call")
+
+    return run
+
+
+def do_mpc_variant(problem: StepProblem) -> VariantRun:
+    """do-mpc with its default IPOPT set-up (see :mod:`benchmarks.do_mpc_variant`)."""
+    from benchmarks.do_mpc_variant import run_do_mpc
+
+    return run_do_mpc(problem)
+
+
+VARIANTS: dict[str, Callable[[StepProblem], VariantRun]] = {
+    "do_mpc": do_mpc_variant,
+    "speedmpc_ipopt": speedmpc_variant("ipopt"),
+    "speedmpc_sqp": speedmpc_variant("sqp"),
+    "speedmpc_rti": speedmpc_variant("rti"),
+}
+"""The MPC variants measured, in report order. ``do_mpc`` is the baseline of the speed-ups."""
+
+
+def register_variant(name: str, variant: Callable[[StepProblem], VariantRun]) -> None:
+    """Add (or replace) a variant measured by :func:`run_variants`."""
+    if not callable(variant):
+        raise TypeError(f"register_variant: {name!r} must be a callable taking a StepProblem")
+    VARIANTS[name] = variant
+
+
+def run_variants(problem: StepProblem, names=None, progress=None) -> dict:
+    """Replay ``problem`` with each variant; timing, failures and agreement with the reference.
+
+    Parameters
+    ----------
+    problem : StepProblem
+    names : sequence of str, optional
+        Variants to run (default: all of :data:`VARIANTS`).
+    progress : callable, optional
+        Called as ``progress(message)`` before each variant.
+
+    Returns
+    -------
+    dict
+        Per variant: the timing statistics, ``steps``, ``failed_solves``, the largest command
+        difference to the reference variant over steps where neither failed
+        (``max_command_difference``), ``agrees`` (within :data:`COMMAND_TOLERANCE`),
+        ``speedup_vs_do_mpc`` (ratio of medians) and ``note``; or ``skipped`` with the reason.
+    """
+    names = list(VARIANTS) if names is None else list(names)
+    rows, runs = {}, {}
+    for name in names:
+        if name not in VARIANTS:
+            raise ValueError(f"run_variants: unknown variant {name!r}; known: {list(VARIANTS)}")
+        if progress:
+            progress(f"MPC N={problem.settings.horizon}: {name} ({problem.steps} steps)")
+        try:
+            runs[name] = VARIANTS[name](problem)
+        except VariantUnavailable as exc:
+            rows[name] = {"skipped": str(exc)}
+    reference = runs.get(REFERENCE_VARIANT)
+    reference_failed = reference.failed if reference is not None else np.zeros(problem.steps, dtype=bool)
+    for name, run in runs.items():
+        if run.commands.shape != (problem.steps, 2):
+            raise ValueError(f"variant {name!r} returned commands of shape {run.commands.shape}")
+        both = ~(run.failed | reference_failed)
+        difference = np.abs(run.commands - problem.reference_commands)[both]
+        worst = float(difference.max()) if difference.size else None
+        rows[name] = {
+            **timing_stats(run.solve_times),
+            "steps": problem.steps,
+            "failed_solves": int(np.sum(run.failed)),
+            "compared_steps": int(np.sum(both)),
+            "max_command_difference": worst,
+            "p99_command_difference": float(np.percentile(difference, 99)) if difference.size else None,
+            "agrees": worst is not None and worst <= COMMAND_TOLERANCE,
+            "note": run.note,
+        }
+    baseline = rows.get("do_mpc", {}).get("median_ms")
+    for row in rows.values():
+        if "median_ms" in row:
+            row["speedup_vs_do_mpc"] = baseline / row["median_ms"] if baseline else None
+    return {name: rows[name] for name in names}
