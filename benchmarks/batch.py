@@ -45,14 +45,16 @@ def vehicle_run(model: VehicleModel, dt: float, steps: int, compile_c: bool) -> 
     Returns the function and how it is evaluated (``"jit C"`` or ``"CasADi virtual machine"``).
     """
     run = rk4_step(model, dt).mapaccum("vehicle_run", steps)
-    if not compile_c:
-        return run, "CasADi virtual machine"
+    # inputs and disturbances held over the run: 2 x 1 and 3 x 1 per vehicle, as Function.map splits them
     x, u, d = ca.MX.sym("x", 3), ca.MX.sym("u", 2), ca.MX.sym("d", 3)
+    held = ca.Function("vehicle_run", [x, u, d], [run(x, u, d)], ["x0", "u", "d"], ["states"])
+    if not compile_c:
+        return held, "CasADi virtual machine"
     try:
-        compiled = ca.Function("vehicle_run_c", [x, u, d], [run(x, u, d)], JIT_OPTIONS)
+        compiled = ca.Function("vehicle_run_c", [x, u, d], [run(x, u, d)], ["x0", "u", "d"], ["states"], JIT_OPTIONS)
         compiled(np.zeros(3), [0.5, 0.0], [0.0, 0.0, 0.0])
     except RuntimeError as exc:  # no working C compiler: measure the virtual machine instead
-        return run, f"CasADi virtual machine (jit failed: {str(exc).splitlines()[0][:80]})"
+        return held, f"CasADi virtual machine (jit failed: {str(exc).splitlines()[0][:80]})"
     return compiled, "jit C"
 
 

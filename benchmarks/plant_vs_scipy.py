@@ -138,6 +138,7 @@ CASES = {
 
 
 def main(argv=None) -> int:
+    """Measure the full-throttle run alone, write ``plant.json`` and print a table (script entry point)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=150.0, help="simulated seconds (default %(default)s)")
     parser.add_argument("--target", type=float, default=1e-6, help="max speed error in m/s (default %(default)s)")

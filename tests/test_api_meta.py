@@ -6,6 +6,7 @@ import pkgutil
 
 import pytest
 
+import benchmarks
 import models
 import mpc
 import scenarios
@@ -16,7 +17,7 @@ from mpc.pi import PISettings
 
 MODULES = [
     importlib.import_module(f"{package.__name__}.{info.name}")
-    for package in (models, mpc, scenarios)
+    for package in (models, mpc, scenarios, benchmarks)
     for info in pkgutil.iter_modules(package.__path__)
 ]
 

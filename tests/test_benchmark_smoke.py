@@ -1,6 +1,19 @@
-"""Smoke test of the plant benchmark harness: it runs and the variants agree (not how fast)."""
+"""Smoke tests of the benchmark harness: it runs and the variants agree (not how fast)."""
 
+import json
+
+import numpy as np
+import pytest
+
+from benchmarks import batch
+from benchmarks.harness import BenchConfig, markdown, run_all, write_report
+from benchmarks.mpc_step import COMMAND_TOLERANCE, VariantRun, build_problem, register_variant, run_variants
 from benchmarks.plant_vs_scipy import run
+from mpc.cli import main
+
+SMOKE = BenchConfig("smoke", horizons=(20,), mpc_duration=2.0, full_throttle_s=1.0, drive_cycle_s=2.0,
+                    plant_repeats=1, plant_target=1e-5, vehicles=8, batch_s=2.0, batch_repeats=1,
+                    require_do_mpc=False)
 
 
 def test_plant_benchmark_harness_runs_and_variants_agree():
@@ -9,3 +22,54 @@ def test_plant_benchmark_harness_runs_and_variants_agree():
     for row in report["variants"].values():
         assert row["max_speed_error_mps"] is not None and row["max_speed_error_mps"] <= 1e-5
         assert row["median_s"] > 0
+
+
+def test_mpc_variants_solve_the_same_problem_and_agree(car):
+    problem = build_problem(car, 20, 3.0)
+    assert problem.steps == 16
+    rows = run_variants(problem)
+    assert rows["speedmpc_ipopt"]["max_command_difference"] == 0.0  # the replay reproduces the recording
+    for name in ("speedmpc_sqp", "do_mpc"):
+        row = rows[name]
+        if "skipped" in row:
+            assert "pip install -e '.[bench]'" in row["skipped"]
+            continue
+        assert row["failed_solves"] == 0
+        assert row["max_command_difference"] <= COMMAND_TOLERANCE, name
+        assert row["median_ms"] > 0 and row["p99_ms"] <= row["max_ms"]
+
+
+def test_a_registered_variant_is_measured_and_a_wrong_answer_is_caught(car):
+    problem = build_problem(car, 20, 1.0)
+
+    def wrong(p):
+        return VariantRun(np.full(p.steps, 1e-3), np.ones((p.steps, 2)), np.zeros(p.steps, dtype=bool), "test")
+
+    register_variant("always_full", wrong)
+    row = run_variants(problem, ["speedmpc_ipopt", "always_full"])["always_full"]
+    assert row["median_ms"] == pytest.approx(1.0)
+    assert not row["agrees"] and row["max_command_difference"] > COMMAND_TOLERANCE
+
+
+def test_batch_matches_single_vehicle_simulation(car):
+    report = batch.run(car, vehicles=4, duration=2.0, dt=0.1, repeats=1, threads=1, compile_c=False)
+    assert report["check"]["max_speed_difference_same_map_mps"] < 1e-9
+    assert report["check"]["max_speed_error_vs_cvodes_1e-10_mps"] < 0.05
+    assert report["vehicle_s_per_wall_s"] > 0
+
+
+def test_harness_writes_json_and_markdown(tmp_path):
+    report = run_all(SMOKE, variants=["speedmpc_ipopt", "speedmpc_sqp"])
+    paths = write_report(report, tmp_path)
+    data = json.loads(paths[0].read_text())
+    assert {"mpc_step_N20", "plant_full_throttle", "plant_drive_cycle", "batch"} <= set(data["benchmarks"])
+    assert data["machine"]["cores"] >= 1 and data["machine"]["casadi"]
+    text = paths[1].read_text()
+    assert "## Goals" in text and text == markdown(report)
+
+
+def test_bench_cli_rejects_bad_input_with_one_line(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["bench", "--quik"])
+    assert exc.value.code == 2
+    assert "unrecognized arguments" in capsys.readouterr().err
