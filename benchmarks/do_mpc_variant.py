@@ -31,10 +31,19 @@ from mpc.nmpc import SpeedTrackingOCP
 INSTALL_HINT = "do-mpc is not installed: pip install -e '.[bench]'"
 
 
+def do_mpc_available() -> bool:
+    """Whether do-mpc can be imported here."""
+    try:
+        _import_do_mpc()
+    except VariantUnavailable:
+        return False
+    return True
+
+
 def _import_do_mpc():
     try:
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)  # do-mpc warns about its optional ONNX feature
+            warnings.simplefilter("ignore", UserWarning)  # do-mpc warns about its optional extras
             import do_mpc
     except ImportError as exc:
         raise VariantUnavailable(INSTALL_HINT) from exc
@@ -99,7 +108,7 @@ class DoMPCSpeedTracker:
         self.template = mpc.get_tvp_template()
         mpc.set_tvp_fun(lambda t_now: self.template)
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)  # do-mpc's own checks call numpy on CasADi symbols
+            warnings.simplefilter("ignore", FutureWarning)  # do-mpc's own checks call numpy on CasADi symbols
             mpc.setup()
         self.mpc, self.model = mpc, model
         self.names = names

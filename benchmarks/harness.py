@@ -19,7 +19,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from benchmarks import batch, plant_vs_scipy
-from benchmarks.do_mpc_variant import INSTALL_HINT
+from benchmarks.do_mpc_variant import INSTALL_HINT, do_mpc_available
 from benchmarks.machine import machine_description
 from benchmarks.mpc_step import COMMAND_TOLERANCE, REFERENCE_VARIANT, VARIANTS, build_problem, run_variants
 from models.dynamics import build_vehicle
@@ -70,14 +70,6 @@ QUICK = BenchConfig("quick", horizons=(20,), mpc_duration=20.0, full_throttle_s=
                     plant_repeats=1, vehicles=100, batch_s=10.0, batch_repeats=2, require_do_mpc=False)
 
 
-def _do_mpc_available() -> bool:
-    try:
-        import do_mpc  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
 def run_all(config: BenchConfig, progress=None, variants=None) -> dict:
     """Run every benchmark of ``config`` and return the report (the content of ``bench.json``).
 
@@ -88,7 +80,7 @@ def run_all(config: BenchConfig, progress=None, variants=None) -> dict:
     """
     say = progress or (lambda message: None)
     names = list(VARIANTS) if variants is None else list(variants)
-    if "do_mpc" in names and config.require_do_mpc and not _do_mpc_available():
+    if "do_mpc" in names and config.require_do_mpc and not do_mpc_available():
         raise SpeedmpcError(f"{INSTALL_HINT} (or run 'speedmpc bench --quick', which skips it)")
     start = time.perf_counter()
     machine = machine_description()

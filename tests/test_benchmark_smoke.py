@@ -1,6 +1,7 @@
 """Smoke tests of the benchmark harness: it runs and the variants agree (not how fast)."""
 
 import json
+import sys
 
 import numpy as np
 import pytest
@@ -73,3 +74,13 @@ def test_bench_cli_rejects_bad_input_with_one_line(capsys):
         main(["bench", "--quik"])
     assert exc.value.code == 2
     assert "unrecognized arguments" in capsys.readouterr().err
+
+
+def test_missing_do_mpc_is_skipped_in_quick_mode_and_stops_a_full_run(monkeypatch, car, capsys, tmp_path):
+    monkeypatch.setitem(sys.modules, "do_mpc", None)  # import do_mpc now raises ImportError
+    row = run_variants(build_problem(car, 20, 0.4), ["do_mpc"])["do_mpc"]
+    assert "pip install -e '.[bench]'" in row["skipped"]
+    assert main(["bench", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("speedmpc: error: do-mpc is not installed: pip install -e '.[bench]'")
+    assert not list(tmp_path.iterdir())
