@@ -3,8 +3,8 @@ PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
-# Extras installed into .venv: the test suite uses SUMO, Dask and do-mpc when present.
-EXTRAS ?= test,sumo
+# Extras installed into .venv: the test suite uses SUMO and do-mpc ('bench', also for make bench).
+EXTRAS ?= test,sumo,bench
 
 .PHONY: demo test validate bench clean
 
@@ -27,7 +27,7 @@ validate: $(STAMP)
 
 ## bench: benchmarks against peers, measured in one run
 bench: $(STAMP)
-	$(PY) -m benchmarks.plant_vs_scipy
+	$(VENV)/bin/speedmpc bench
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

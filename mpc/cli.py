@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+from benchmarks.cli import add_bench_command
 from models.errors import SpeedmpcError
 from mpc.sumo_command import add_sumo_command
 
@@ -236,6 +237,7 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--build", action="store_true", help="also build it with make and run the example")
     export.set_defaults(handler=_export_c)
     add_sumo_command(commands)
+    add_bench_command(commands)
     return parser
 
 
