@@ -29,10 +29,13 @@ from mpc.atomic import write_text
 
 GOALS = {
     "mpc_sqp_rti_vs_do_mpc": 10.0,
+    "mpc_generated_c_vs_do_mpc": 200.0,
+    "mpc_generated_c_p99_over_median": 3.0,
     "simulation_vs_scipy": 20.0,
     "batch_vehicle_s_per_wall_s_per_core": 1e5,
 }
-"""Targets: speed-up of the in-process SQP/RTI over do-mpc, of simulation over scipy, batch throughput."""
+"""Targets: speed-up of the in-process SQP/RTI and of the generated C over do-mpc (the C also with a
+p99 within 3 times its median), of simulation over scipy, batch throughput."""
 
 
 @dataclass(frozen=True)
@@ -128,6 +131,15 @@ def goals(benchmarks: dict) -> list[dict]:
                 met = None if figure is None else figure >= GOALS["mpc_sqp_rti_vs_do_mpc"] and row["agrees"]
                 rows.append({"goal": f"{key} {name} >= {GOALS['mpc_sqp_rti_vs_do_mpc']:g}x do-mpc (and agrees)",
                              "figure": figure, "met": met})
+            row = bench["variants"].get("speedmpc_c", {})
+            figure = row.get("speedup_vs_do_mpc")
+            met = None if figure is None else figure >= GOALS["mpc_generated_c_vs_do_mpc"] and row["agrees"]
+            rows.append({"goal": f"{key} speedmpc_c >= {GOALS['mpc_generated_c_vs_do_mpc']:g}x do-mpc (and agrees)",
+                         "figure": figure, "met": met})
+            ratio = row["p99_ms"] / row["median_ms"] if "median_ms" in row else None
+            met = None if ratio is None else ratio <= GOALS["mpc_generated_c_p99_over_median"]
+            rows.append({"goal": f"{key} speedmpc_c p99 <= {GOALS['mpc_generated_c_p99_over_median']:g}x its median",
+                         "figure": ratio, "met": met})
         elif key.startswith("plant"):
             for name in ("rk", "cvodes"):
                 figure = bench["variants"][name]["speedup_vs_scipy"]
@@ -182,6 +194,11 @@ def markdown(report: dict) -> str:
         "2 more states per stage); IPOPT runs with do-mpc's defaults (MUMPS, tol 1e-8, no `expand`, warm "
         "start from its previous solution) with output silenced; only `make_step` is timed (filling its "
         "parameters is not).",
+        "- **speedmpc_sqp_mx**: the SQP controller on the MX form of the OCP, the form the C export is "
+        "generated from. **speedmpc_c**: that controller exported as C (`speedmpc export-c`), built with gcc "
+        "-O2 and fed the same observations by the export's `speedmpc_replay`, which times every "
+        "`speedmpc_step` call in C; its commands are also compared with speedmpc_sqp_mx (`twin` columns). "
+        "The C step has no PI fallback: a step that returns no command counts as failed.",
         "- A failed solve is counted per variant. speedmpc then applies its counted fallback; do-mpc applies "
         "IPOPT's last iterate regardless (counted here). Steps where either the variant or the reference failed "
         "are left out of the agreement check (`compared_steps`).",
@@ -204,6 +221,12 @@ def markdown(report: dict) -> str:
                 f"{row['compared_steps']} | {_number(row['max_command_difference'])} | "
                 f"{_number(row['p99_command_difference'])} | {_number(row['agrees'])} |"
             )
+        for name, row in bench["variants"].items():
+            if "twin" in row:
+                lines.append(
+                    f"\n{name} against its in-process twin {row['twin']}: largest command difference "
+                    f"{row['max_difference_to_twin']:.3g}; same failed steps: {_number(row['same_failures_as_twin'])}."
+                )
         lines.append("")
     lines += [
         "## 2. Plant simulation vs scipy",

@@ -153,16 +153,17 @@ def build_problem(model: VehicleModel, horizon: int, duration: float) -> StepPro
     return StepProblem(model, settings, fallback, tuple(recorder.observations), commands)
 
 
-def speedmpc_variant(solver: str) -> Callable[[StepProblem], VariantRun]:
+def speedmpc_variant(solver: str, symbolic: str = "SX") -> Callable[[StepProblem], VariantRun]:
     """A variant running :class:`mpc.nmpc.MPCController` with ``solver``, timing each ``step`` call.
 
     The time includes everything the controller does per sample (reference shaping,
-    parameters, warm start, the solve, status and bound checks).
+    parameters, warm start, the solve, status and bound checks). ``symbolic="MX"`` is the
+    form the C export is generated from (the in-process twin of the generated C).
     """
 
     def run(problem: StepProblem) -> VariantRun:
         settings = dataclasses.replace(problem.settings, solver=solver)
-        controller = MPCController(problem.model, settings, problem.fallback)
+        controller = MPCController(problem.model, settings, problem.fallback, symbolic)
         controller.reset()
         times, commands, failed = [], [], []
         for observation in problem.observations:
@@ -172,7 +173,7 @@ def speedmpc_variant(solver: str) -> Callable[[StepProblem], VariantRun]:
             commands.append((command.throttle, command.brake))
             failed.append(command.status != "ok")
         return VariantRun(np.array(times), np.array(commands), np.array(failed),
-                          f"MPCController.step, solver={solver!r}, wall time per call")
+                          f"MPCController.step, solver={solver!r}, {symbolic} NLP, wall time per call")
 
     return run
 
@@ -184,13 +185,24 @@ def do_mpc_variant(problem: StepProblem) -> VariantRun:
     return run_do_mpc(problem)
 
 
+def generated_c_variant(problem: StepProblem) -> VariantRun:
+    """The generated C SQP controller timed in a C loop (see :mod:`benchmarks.generated_c_variant`)."""
+    from benchmarks.generated_c_variant import run_generated_c
+
+    return run_generated_c(problem, "sqp")
+
+
 VARIANTS: dict[str, Callable[[StepProblem], VariantRun]] = {
     "do_mpc": do_mpc_variant,
     "speedmpc_ipopt": speedmpc_variant("ipopt"),
     "speedmpc_sqp": speedmpc_variant("sqp"),
     "speedmpc_rti": speedmpc_variant("rti"),
+    "speedmpc_sqp_mx": speedmpc_variant("sqp", "MX"),
+    "speedmpc_c": generated_c_variant,
 }
 """The MPC variants measured, in report order. ``do_mpc`` is the baseline of the speed-ups."""
+TWINS = {"speedmpc_c": "speedmpc_sqp_mx"}
+"""Variants that run the same algorithm on the same functions: their commands must agree to rounding."""
 
 
 def register_variant(name: str, variant: Callable[[StepProblem], VariantRun]) -> None:
@@ -248,6 +260,12 @@ def run_variants(problem: StepProblem, names=None, progress=None) -> dict:
             "agrees": worst is not None and worst <= COMMAND_TOLERANCE,
             "note": run.note,
         }
+    for name, twin in TWINS.items():
+        if name in runs and twin in runs:
+            difference = np.abs(runs[name].commands - runs[twin].commands)
+            rows[name]["twin"] = twin
+            rows[name]["max_difference_to_twin"] = float(difference.max())
+            rows[name]["same_failures_as_twin"] = bool(np.array_equal(runs[name].failed, runs[twin].failed))
     baseline = rows.get("do_mpc", {}).get("median_ms")
     for row in rows.values():
         if "median_ms" in row:

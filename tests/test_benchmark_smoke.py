@@ -30,7 +30,10 @@ def test_mpc_variants_solve_the_same_problem_and_agree(car):
     assert problem.steps == 16
     rows = run_variants(problem)
     assert rows["speedmpc_ipopt"]["max_command_difference"] == 0.0  # the replay reproduces the recording
-    for name in ("speedmpc_sqp", "do_mpc"):
+    # the generated C is the exact twin of the MX controller: same commands to rounding
+    assert rows["speedmpc_c"]["twin"] == "speedmpc_sqp_mx"
+    assert rows["speedmpc_c"]["max_difference_to_twin"] <= 1e-12 and rows["speedmpc_c"]["same_failures_as_twin"]
+    for name in ("speedmpc_sqp", "speedmpc_sqp_mx", "speedmpc_c", "do_mpc"):
         row = rows[name]
         if "skipped" in row:
             assert "pip install -e '.[bench]'" in row["skipped"]
