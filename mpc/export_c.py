@@ -36,7 +36,14 @@ from models.errors import ScenarioFileError
 from models.gears import UPSHIFT_RESERVE
 from models.simulate import Plant, Profile
 from mpc.closed_loop import PLANT_DT, DrivingCase, initial_state
-from mpc.nmpc import REFERENCE_SHAPING, RTI_GAP_TOLERANCE, MPCSettings, SpeedTrackingOCP
+from mpc.nmpc import (
+    LAUNCH_SPEED,
+    LAUNCH_THROTTLE,
+    REFERENCE_SHAPING,
+    RTI_GAP_TOLERANCE,
+    MPCSettings,
+    SpeedTrackingOCP,
+)
 from mpc.study import driving_case, mpc_settings
 from scenarios.scenario import Scenario
 
@@ -250,6 +257,8 @@ def _config(
         "SHAPE_REFERENCE": int(s.shape_reference),
         "SHAPING_ACCEL": REFERENCE_SHAPING * c.accel,
         "SHAPING_DECEL": REFERENCE_SHAPING * c.decel,
+        "LAUNCH_SPEED": LAUNCH_SPEED,
+        "LAUNCH_THROTTLE": LAUNCH_THROTTLE,
         "N_GEARS": params.n_gears,
         "START_GEAR": params.launch.start_gear,
         "FINAL_DRIVE": params.driveline.final_drive,

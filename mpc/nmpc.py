@@ -27,7 +27,8 @@ infeasibility ``sqpmethod`` tests) are below the tolerances or at the iteration 
 C controller (:mod:`mpc.export_c`) runs too, so status and iteration count mean the same in
 both. The solver status is always checked: a failed solve is never applied. The fallback is
 the previous successful plan shifted by one sample (while it lasts), then a PI controller;
-each use is counted and reported in the command.
+each use is counted and reported in the command. A solve at rest with a higher reference ahead
+starts from a launch guess (:data:`LAUNCH_THROTTLE`) instead of the previous plan.
 
 The NLP is built from SX (fully expanded, fastest in-process) or from MX (calls of the
 interval function, compact when generated as C): the same expressions in both forms.
@@ -52,6 +53,12 @@ REFERENCE_SHAPING = 0.9
 """Share of the comfort limits the shaped reference accelerates and brakes with."""
 RTI_GAP_TOLERANCE = 1e-3
 """Largest shooting gap [m/s or load] an RTI iterate may leave to be applied."""
+LAUNCH_SPEED = 0.1
+"""Measured speed [m/s] below which, with a higher reference ahead, a solve starts from a launch guess."""
+LAUNCH_THROTTLE = 0.3
+"""Throttle of the launch guess. At rest the model's standstill clamp (no deceleration below zero
+speed) leaves the prediction without a throttle gradient at zero throttle, so a guess of zero
+throttle is a stationary point the SQP cannot leave."""
 HESSIAN_REGULARISATION = 1e-4
 """Added to the Gauss-Newton Hessian's diagonal so that every QP is strictly convex."""
 
@@ -494,7 +501,10 @@ class MPCController(Controller):
             observation.preview,
             schedule,
         )
-        if self.last is not None and self.last.success:
+        reference = params[6 : 6 + n + 1]
+        if x0[0] < LAUNCH_SPEED and np.max(reference) > LAUNCH_SPEED:
+            guess, lam_x, lam_g = self.ocp.initial_guess(params, x0, np.array([LAUNCH_THROTTLE, 0.0])), None, None
+        elif self.last is not None and self.last.success:
             guess, lam_x, lam_g = self._warm_start()
             guess[:2] = x0
         else:

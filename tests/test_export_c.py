@@ -18,7 +18,7 @@ from models import build_vehicle
 from models.errors import ScenarioFileError
 from mpc import nmpc
 from mpc.c_binding import STATUS_NAMES, ExportedMPCController, ExportedPlant, build_export, replay_in_c
-from mpc.closed_loop import PLANT_DT, initial_state, run_closed_loop
+from mpc.closed_loop import PLANT_DT, DrivingCase, initial_state, run_closed_loop
 from mpc.controller import Observation, Preview
 from mpc.export_c import export_c
 from mpc.study import driving_case, mpc_settings
@@ -262,3 +262,23 @@ def test_cli_export_writes_the_folder_and_reports_errors_in_one_line(tmp_path, c
     assert main(["export-c", "thesis_car_full_throttle", "--out", str(tmp_path / "d")]) == 2
     error = capsys.readouterr().err
     assert error.count("\n") == 1 and "closed-loop scenario" in error
+
+
+def test_launch_from_rest_python_moves_and_c_follows(export):
+    """At rest the prediction has no throttle gradient at zero throttle (the standstill clamp): both
+    controllers seed the solve with the launch guess, drive off, and agree."""
+    from models.simulate import Profile
+    from mpc.controller import ComfortLimits
+
+    model, settings, fallback = export["model"], export["settings"], export["fallback"]
+    case = DrivingCase(10.0, Profile((0.0, 1.0, 6.0), (0.0, 0.0, 10.0)), comfort=ComfortLimits.car())
+    python = RecordingMPC(model, settings, fallback, symbolic="MX")
+    result = run_closed_loop(model, python, case)
+    assert result.series["v"][-1] > 5.0  # it starts, instead of resting at a stationary point
+    c = _c_controller(export)
+    c.reset()
+    for observation, command in python.log:
+        out = c.step(observation)
+        assert (out.throttle, out.brake, out.fallback) == pytest.approx(
+            (command.throttle, command.brake, command.fallback), abs=1e-12
+        )

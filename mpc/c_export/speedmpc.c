@@ -136,8 +136,8 @@ static void warm_start(speedmpc_workspace *ws) {
     memcpy(ws->lam_g, ws->plan_lam_g, sizeof ws->lam_g);
 }
 
-/* Cold start: the previous command held and the states rolled out through the model. */
-static int cold_start(speedmpc_workspace *ws) {
+/* Cold start: an input held (the previous command, or the launch guess) and the states rolled out. */
+static int cold_start(speedmpc_workspace *ws, const double u0[2]) {
     const double *p = ws->params;
     double d[3], schedule[2], fuel;
     ws->w[0] = p[0];
@@ -149,7 +149,7 @@ static int cold_start(speedmpc_workspace *ws) {
         schedule[0] = p[P_SCHEDULE + k];
         schedule[1] = p[5];
         ws->arg[0] = ws->w + 2 * k;
-        ws->arg[1] = p + 2;
+        ws->arg[1] = u0;
         ws->arg[2] = d;
         ws->arg[3] = schedule;
         ws->res[0] = ws->w + 2 * (k + 1);
@@ -157,8 +157,8 @@ static int cold_start(speedmpc_workspace *ws) {
         if (speedmpc_interval(ws->arg, ws->res, ws->iw, ws->work, ws->memory_id[MEM_INTERVAL])) return 1;
     }
     for (int k = 0; k < N; ++k) {
-        ws->w[NX + 2 * k] = p[2];
-        ws->w[NX + 2 * k + 1] = p[3];
+        ws->w[NX + 2 * k] = u0[0];
+        ws->w[NX + 2 * k + 1] = u0[1];
     }
     memset(ws->lam_x, 0, sizeof ws->lam_x);
     memset(ws->lam_g, 0, sizeof ws->lam_g);
@@ -245,10 +245,19 @@ int speedmpc_step(speedmpc_workspace *ws, const speedmpc_input *in, speedmpc_out
     if (!all_finite(ws->params, SPEEDMPC_N_P)) {
         status = SPEEDMPC_INVALID_INPUT;
     } else {
-        if (ws->has_plan)
+        const double launch[2] = {SPEEDMPC_LAUNCH_THROTTLE, 0.0};
+        double highest = ws->params[P_REF];
+        int error = 0;
+        for (int k = 1; k <= N; ++k)
+            if (ws->params[P_REF + k] > highest) highest = ws->params[P_REF + k];
+        /* at rest the prediction has no throttle gradient at zero throttle: start from a launch guess */
+        if (ws->params[0] < SPEEDMPC_LAUNCH_SPEED && highest > SPEEDMPC_LAUNCH_SPEED)
+            error = cold_start(ws, launch);
+        else if (ws->has_plan)
             warm_start(ws);
-        else if (cold_start(ws))
-            return out->status = SPEEDMPC_SOLVER_ERROR;
+        else
+            error = cold_start(ws, ws->params + 2);
+        if (error) return out->status = SPEEDMPC_SOLVER_ERROR;
         status = solve(ws, out, &accepted);
         if (status != SPEEDMPC_SOLVER_ERROR && accepted && !usable(ws, out->primal_infeasibility))
             status = SPEEDMPC_UNUSABLE;
