@@ -153,7 +153,12 @@ class ClosedLoop:
     """
 
     def __init__(
-        self, model: VehicleModel, controller: Controller, case: DrivingCase, plant_dt: float = 0.01, method: str = "rk"
+        self,
+        model: VehicleModel,
+        controller: Controller,
+        case: DrivingCase,
+        plant_dt: float = PLANT_DT,
+        method: str = "rk",
     ):
         ts = controller.sample_time
         substeps = round(ts / plant_dt)
