@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 # Extras installed into .venv: the test suite uses SUMO, Dask and do-mpc when present.
-EXTRAS ?= test
+EXTRAS ?= test,dask
 
 .PHONY: demo test validate bench clean
 

@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 from models.errors import SpeedmpcError
+from mpc.sweep_cli import add_sweep_command
 
 
 def _progress(message: str) -> None:
@@ -201,6 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--fit", required=True, metavar="LIST", help="comma-separated figures to fit, e.g. '0-200 km/h'"
     )
     calibrate.set_defaults(handler=_calibrate)
+    add_sweep_command(commands)
     return parser
 
 

@@ -150,3 +150,17 @@ def compute_metrics(
         "solve_time_p99_ms": float(np.percentile(solve_ms, 99)),
         "fallbacks": int(np.count_nonzero(fallbacks)),
     }
+
+
+def failure_counts(statuses, fallbacks) -> dict[str, int]:
+    """Samples whose status was not ``ok``, counted by status, plus ``fallback_applied``.
+
+    For the MPC each status is a kind of solver failure (e.g. ``Maximum_Iterations_Exceeded``,
+    ``Infeasible_Problem_Detected``, ``invalid_input`` for non-finite inputs) and every such
+    sample applied a fallback; ``fallback_applied`` counts the samples with a fallback command.
+    """
+    statuses = np.asarray(statuses, dtype=object)
+    kinds, counts = np.unique(statuses[statuses != "ok"].astype(str), return_counts=True)
+    out = {str(kind): int(count) for kind, count in zip(kinds, counts)}
+    out["fallback_applied"] = int(np.count_nonzero(np.asarray(fallbacks, dtype=bool)))
+    return out

@@ -83,7 +83,7 @@ def _setting_error(scenario: Scenario, name: str, table: dict, exc: Exception) -
     return ScenarioFileError(scenario.path, f"controllers.{name}", table, message)
 
 
-def _pi_settings(scenario: Scenario, model: VehicleModel, table: dict, comfort: ComfortLimits) -> PISettings:
+def _check_pi_table(scenario: Scenario, table: dict) -> None:
     for key, value in table.items():
         if key not in _PI_TUNING_KEYS | _PI_OPTION_KEYS:
             raise ScenarioFileError(
@@ -96,6 +96,10 @@ def _pi_settings(scenario: Scenario, model: VehicleModel, table: dict, comfort: 
         value = table.get(key, 1.0)
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
             raise ScenarioFileError(scenario.path, f"controllers.pi.{key}", value, "must be a positive number")
+
+
+def _pi_settings(scenario: Scenario, model: VehicleModel, table: dict, comfort: ComfortLimits) -> PISettings:
+    _check_pi_table(scenario, table)
     initial = scenario.speed_ref(0.0) if scenario.speed_ref is not None else 0.0
     speed = table.get("tune_speed_kmh", max(initial / KMH, 50.0)) * KMH
     options = {k: v for k, v in table.items() if k in _PI_OPTION_KEYS}
@@ -136,6 +140,25 @@ def lpf_settings(scenario: Scenario, table: dict) -> SumoCC | ThesisLPF:
         return base.with_changes(**table)
     except (TypeError, ValueError) as exc:
         raise _setting_error(scenario, "lpf", table, exc) from None
+
+
+def check_controller_tables(scenario: Scenario) -> None:
+    """Check a scenario's controller tables without building the controllers (no tuning, no solver).
+
+    Raises
+    ------
+    ScenarioFileError
+        Naming ``controllers.<name>.<setting>`` for an unknown or invalid setting.
+    """
+    accel, decel, jerk = scenario.comfort
+    fixed = {"sample_time": scenario.sample_time, "comfort": ComfortLimits(accel, decel, jerk)}
+    for name, table in scenario.controllers.items():
+        if name == "mpc":
+            _settings(scenario, "mpc", MPCSettings, table, fixed)
+        elif name == "pi":
+            _check_pi_table(scenario, table)
+        elif name == "lpf":
+            lpf_settings(scenario, table)
 
 
 def run_scenario(
