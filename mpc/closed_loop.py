@@ -104,11 +104,35 @@ SERIES = (
 
 
 @dataclass
+class LoopState:
+    """Where a closed-loop run stands at a sample, before the controller acts: to continue it.
+
+    Attributes
+    ----------
+    k : int
+        Index of the sample (time ``k Ts``).
+    x : numpy.ndarray
+        Plant state ``[s, v, load]``.
+    gearbox : Gearbox
+        The plant's gearbox, with its shift timers.
+    previous : tuple of float
+        ``(throttle, brake)`` applied over the last interval.
+    """
+
+    k: int
+    x: np.ndarray
+    gearbox: Gearbox
+    previous: tuple[float, float]
+
+
+@dataclass
 class ClosedLoopResult:
     """Time series of one closed-loop run at the controller samples, its metrics and status.
 
     ``series`` holds :data:`SERIES` (``solver_status`` as strings) plus ``wheel_power``
-    and ``fallback``; ``metrics`` holds :data:`mpc.metrics.METRIC_NAMES`.
+    and ``fallback``; ``metrics`` holds :data:`mpc.metrics.METRIC_NAMES`. ``final`` is the
+    state at the sample after the last one recorded, from which a later segment continues
+    (only for a segment run with ``final_sample=False`` that did not fail, else ``None``).
     """
 
     controller: str
@@ -117,6 +141,7 @@ class ClosedLoopResult:
     success: bool = True
     status: str = "finished"
     message: str = ""
+    final: LoopState | None = None
 
     def __getattr__(self, name):
         series = self.__dict__.get("series", {})
@@ -143,6 +168,8 @@ def run_closed_loop(
     plant_dt: float = 0.01,
     method: str = "rk",
     progress=None,
+    start: LoopState | None = None,
+    final_sample: bool = True,
 ) -> ClosedLoopResult:
     """Run ``controller`` on the plant through ``case``.
 
@@ -157,6 +184,13 @@ def run_closed_loop(
         Plant integrator (``"rk"`` or ``"cvodes"``).
     progress : callable, optional
         Called as ``progress(done, total)`` every sample.
+    start : LoopState, optional
+        Continue from this state (the ``final`` of a previous segment) with the controller
+        as it is, instead of resetting the controller and starting settled at ``case.speed0``.
+    final_sample : bool
+        Record the sample at ``case.duration`` (with a controller step). A segment followed
+        by another leaves it out (the next segment starts with it); it needs ``case.duration``
+        of at least one sample.
 
     Returns
     -------
@@ -167,10 +201,16 @@ def run_closed_loop(
     if substeps < 1 or abs(substeps * plant_dt - ts) > 1e-9 * ts:
         raise ValueError(f"run_closed_loop: sample time {ts} s must be a whole multiple of plant_dt = {plant_dt} s")
     plant = Plant(model, plant_dt, method, case.grade, case.wind)
-    x, gear = initial_state(model, case)
-    gearbox = Gearbox(model.params, gear, full_load=model.full_load_torque)
-    controller.reset()
+    if start is None:
+        x, gear = initial_state(model, case)
+        gearbox = Gearbox(model.params, gear, full_load=model.full_load_torque)
+        controller.reset()
+        k0, previous = 0, (float(x[2]), 0.0)
+    else:
+        x, gearbox, k0, previous = start.x.copy(), start.gearbox, start.k, start.previous
     n = int(math.floor(case.duration / ts + 1e-9))
+    if n < 1 and not final_sample:
+        raise ValueError(f"run_closed_loop: a segment of {case.duration} s is shorter than the sample time {ts} s")
     rows = {
         k: np.zeros(n + 1)
         for k in (
@@ -191,10 +231,11 @@ def run_closed_loop(
         )
     }
     statuses = []
-    previous = (float(x[2]), 0.0)
-    status, message, last = "finished", f"simulated {case.duration} s", n
+    status, message, last = "finished", f"simulated {case.duration} s", n if final_sample else n - 1
     for k in range(n + 1):
-        t = k * ts
+        t = (k0 + k) * ts
+        if k == n and not final_sample:
+            break
         preview = case.preview(t, x[0], x[1], ts, controller.horizon)
         command = controller.step(Observation(t, x.copy(), gearbox.gear, previous, preview, case.payload))
         _check_command(command, controller, t)
@@ -230,6 +271,7 @@ def run_closed_loop(
         if not np.all(np.isfinite(x)):
             status, message, last = "failed", f"non-finite plant state at t = {t + ts:.2f} s", k
             break
+    final = LoopState(k0 + n, x, gearbox, previous) if status != "failed" and not final_sample else None
     rows = {key: val[: last + 1] for key, val in rows.items()}
     statuses = statuses[: last + 1]
     xs = np.vstack([rows["s"], rows["v"], rows["load"]])
@@ -271,7 +313,7 @@ def run_closed_loop(
         case.comfort.decel,
         model.params.fuel.density,
     )
-    return ClosedLoopResult(controller.name, series, metrics, status != "failed", status, message)
+    return ClosedLoopResult(controller.name, series, metrics, status != "failed", status, message, final)
 
 
 def _check_command(command: Command, controller: Controller, t: float) -> None:
