@@ -1,0 +1,97 @@
+"""Fault injection into the MPC's solver, to check that every failure is caught and counted.
+
+:class:`SolverFaults` takes the place of an :class:`mpc.nmpc.MPCController`'s CasADi
+solver and, at chosen solves, hands the real solver a broken problem:
+
+* ``"nan"``: NaN in the previewed grade, so the model evaluates to NaN inside the solver;
+* ``"infeasible"``: an initial-state constraint that asks for a negative speed while speed
+  is bounded at zero (bounds and constraints each well-formed, together infeasible);
+* ``"iteration_limit"``: the same problem solved by a copy of the solver limited to one
+  iteration, with tolerances no iterate meets (so the limit is always what stops it).
+
+(In ``rti`` mode a capped iteration count is normal operation, so ``"iteration_limit"`` is a
+fault there only if the capped iterate leaves the shooting gaps open.) The controller itself
+is unchanged: it checks the solver status, applies its fallback
+(shifted plan, then PI) and counts it, as for a failure that occurs on its own.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections import Counter
+
+import numpy as np
+
+from mpc.nmpc import MPCController, SpeedTrackingOCP
+
+FAULT_KINDS = ("nan", "infeasible", "iteration_limit")
+INFEASIBLE_SPEED_MARGIN = 5.0
+"""The injected initial-state constraint asks for a speed this far below zero [m/s]."""
+
+
+class SolverFaults:
+    """Stands in for the CasADi solver of ``controller`` and injects faults by solve index.
+
+    Parameters
+    ----------
+    controller : MPCController
+        Its ``ocp.solver`` is replaced by this object (call :meth:`remove` to undo).
+    schedule : dict of int to str
+        Solve index (0-based, one solve per sample) to fault kind of :data:`FAULT_KINDS`.
+
+    Attributes
+    ----------
+    injected : collections.Counter
+        Faults injected so far, by kind.
+    injected_at : list of int
+        Solve indices at which a fault was injected.
+    """
+
+    def __init__(self, controller: MPCController, schedule: dict[int, str]):
+        for index, kind in schedule.items():
+            if kind not in FAULT_KINDS:
+                raise ValueError(f"SolverFaults: fault {kind!r} at solve {index}: must be one of {list(FAULT_KINDS)}")
+        self.controller, self.schedule = controller, dict(schedule)
+        self.ocp = controller.ocp
+        self.real = self.ocp.solver
+        self.limited = None
+        if "iteration_limit" in self.schedule.values():
+            settings = dataclasses.replace(
+                self.ocp.settings, max_iter=1, rti_iterations=1, tolerance=1e-300, dual_tolerance=1e-300
+            )
+            self.limited = SpeedTrackingOCP(controller.model, settings).solver
+        self.calls = 0
+        self.last = self.real
+        self.injected: Counter = Counter()
+        self.injected_at: list[int] = []
+        self.ocp.solver = self
+
+    def __call__(self, **args):
+        kind = self.schedule.get(self.calls)
+        solver = self.real
+        if kind == "nan":
+            n = self.ocp.settings.horizon
+            p = np.array(args["p"], dtype=float)
+            p[6 + n + 1 : 6 + 2 * n + 1] = np.nan  # the grade preview, see SpeedTrackingOCP.parameters
+            args["p"] = p
+        elif kind == "infeasible":
+            speed = float(np.asarray(args["p"])[0])
+            lbg, ubg = np.array(args["lbg"], dtype=float), np.array(args["ubg"], dtype=float)
+            lbg[0] = ubg[0] = -speed - INFEASIBLE_SPEED_MARGIN  # X0 = x0 + g0: a negative speed
+            args["lbg"], args["ubg"] = lbg, ubg
+        elif kind == "iteration_limit":
+            solver = self.limited
+        if kind is not None:
+            self.injected[kind] += 1
+            self.injected_at.append(self.calls)
+        self.calls += 1
+        self.last = solver
+        return solver(**args)
+
+    def stats(self) -> dict:
+        """Statistics of the solver that ran last (what the controller checks)."""
+        return self.last.stats()
+
+    def remove(self) -> None:
+        """Give the controller its own solver back."""
+        self.ocp.solver = self.real
