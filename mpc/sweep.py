@@ -84,16 +84,21 @@ def _local_outcomes(specs: list[RunSpec], workers: int):
                 future.cancel()
 
 
-def _dask_outcomes(specs: list[RunSpec], scheduler):
+def dask_client(scheduler):
+    """A ``distributed.Client`` for a scheduler address or cluster; clear errors if impossible."""
     try:
         from distributed import Client
-        from distributed import as_completed as dask_completed
     except ImportError:
         raise SpeedmpcError(f"--scheduler {scheduler}: {DASK_MISSING}") from None
     try:
-        client = Client(scheduler, timeout="20s")
+        return Client(scheduler, timeout="20s")
     except (OSError, TimeoutError, ValueError) as exc:
         raise SpeedmpcError(f"--scheduler {scheduler}: cannot connect to a Dask scheduler there ({exc})") from None
+
+
+def _dask_outcomes(specs: list[RunSpec], client):
+    from distributed import as_completed as dask_completed
+
     try:
         futures = client.map(execute_run, specs, key=[f"speedmpc-run-{spec.key}" for spec in specs], pure=False)
         for future in dask_completed(futures):
@@ -133,7 +138,10 @@ def run_sweep(
     store = ResultsStore(out, study.name, study.runs)
     pending = store.pending()
     skipped = len(study.runs) - len(pending)
-    outcomes = _dask_outcomes(pending, scheduler) if scheduler is not None else _local_outcomes(pending, workers)
+    if scheduler is not None:
+        outcomes = _dask_outcomes(pending, dask_client(scheduler))
+    else:
+        outcomes = _local_outcomes(pending, workers)
     finished = failed = 0
     if progress and pending:
         progress(study.name, skipped, len(study.runs))

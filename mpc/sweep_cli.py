@@ -16,9 +16,8 @@ def _sweep(args) -> int:
     study = load_study(args.study)
     out = args.out or f"{DEFAULT_OUT}/{study.name}"
     start = time.perf_counter()
-    store, summary = run_sweep(
-        study, out, workers=args.workers or 2, scheduler=args.scheduler, progress=ProgressBar("sweep")
-    )
+    workers = 2 if args.workers is None else args.workers
+    store, summary = run_sweep(study, out, workers=workers, scheduler=args.scheduler, progress=ProgressBar("sweep"))
     counts: dict[str, int] = {}
     for entry in store.entries.values():
         counts[entry["status"]] = counts.get(entry["status"], 0) + 1

@@ -209,15 +209,15 @@ def _is_value(value) -> bool:
     )
 
 
-def _check_name(path, field, name, base: dict):
-    """Check that a parameter name is known and applicable to the base scenario."""
+def _check_name(path, field, name, controllers: list[str]):
+    """Check that a parameter name is known and changes a run of the study."""
     if name in SCENARIO_PARAMETERS:
         return
     head, _, tail = name.partition(".")
     if head in CONTROLLERS and tail and "." not in tail:
-        configured = base.get("controllers", {})
-        if head not in configured:
-            _fail(path, field, name, f"controller '{head}' is not configured in the base scenario")
+        users = {"pi": ("pi", "mpc")}.get(head, (head,))  # the MPC falls back on a PI tuned like the PI
+        if not set(users) & set(controllers):
+            _fail(path, field, name, f"changes no run: the study runs {controllers}")
         return
     if head in SCHEMA and tail in SCHEMA[head]:
         return
@@ -232,12 +232,12 @@ def _check_name(path, field, name, base: dict):
     )
 
 
-def _grid(path, part_field, grid, base) -> list[dict]:
+def _grid(path, part_field, grid, controllers) -> list[dict]:
     flat = _flatten(grid)
     axes = []
     for name, values in flat.items():
         field = f"{part_field}.grid.{name}"
-        _check_name(path, field, name, base)
+        _check_name(path, field, name, controllers)
         if not isinstance(values, list) or not values:
             _fail(path, field, values, "must be a non-empty list of values")
         for i, value in enumerate(values):
@@ -257,7 +257,7 @@ def _draw(spec: dict, rng: np.random.Generator):
     return float(rng.uniform(low, high) if kind == "uniform" else rng.normal(low, high))
 
 
-def _monte_carlo(path, part_field, table, base) -> list[dict]:
+def _monte_carlo(path, part_field, table, controllers) -> list[dict]:
     field = f"{part_field}.monte_carlo"
     if not isinstance(table, dict):
         _fail(path, field, table, "must be a table with 'samples', 'seed' and [draw]")
@@ -275,7 +275,7 @@ def _monte_carlo(path, part_field, table, base) -> list[dict]:
     flat = _flatten(draw, leaf=lambda v: not isinstance(v, dict) or any(k in DISTRIBUTIONS for k in v))
     for name, spec in flat.items():
         entry = f"{field}.draw.{name}"
-        _check_name(path, entry, name, base)
+        _check_name(path, entry, name, controllers)
         if name == "vehicle":
             _fail(path, entry, spec, "the vehicle can only be swept in a grid")
         if not isinstance(spec, dict) or len(spec) != 1 or next(iter(spec)) not in DISTRIBUTIONS:
@@ -340,22 +340,22 @@ def _part(path, index, part, top_controllers, duration) -> list[RunSpec]:
         _fail(path, f"{field}.scenario", name, "must be a closed-loop scenario")
     if duration is not None:
         base = {**base, "duration": duration}
-    grid = part.get("grid", {})
-    if not isinstance(grid, dict):
-        _fail(path, f"{field}.grid", grid, "must be a table of parameter = [values]")
-    points = _grid(path, field, grid, base) if grid else [{}]
-    if "monte_carlo" in part:
-        draws = _monte_carlo(path, field, part["monte_carlo"], base)
-        clash = set(points[0]) & set(draws[0])
-        if clash:
-            _fail(path, f"{field}.monte_carlo.draw", sorted(clash), "a parameter is either in the grid or drawn")
-        points = [{**p, **d} for p in points for d in draws]
-    if len(points) * len(top_controllers or CONTROLLERS) > MAX_RUNS:
-        _fail(path, field, len(points), f"expands to more than {MAX_RUNS} runs")
     controllers = top_controllers or list(base_scenario.controllers)
     for controller in controllers:
         if controller not in base_scenario.controllers:
             _fail(path, "controllers", controller, f"not configured in base scenario '{name}'")
+    grid = part.get("grid", {})
+    if not isinstance(grid, dict):
+        _fail(path, f"{field}.grid", grid, "must be a table of parameter = [values]")
+    points = _grid(path, field, grid, controllers) if grid else [{}]
+    if "monte_carlo" in part:
+        draws = _monte_carlo(path, field, part["monte_carlo"], controllers)
+        clash = set(points[0]) & set(draws[0])
+        if clash:
+            _fail(path, f"{field}.monte_carlo.draw", sorted(clash), "a parameter is either in the grid or drawn")
+        points = [{**p, **d} for p in points for d in draws]
+    if len(points) * len(controllers) > MAX_RUNS:
+        _fail(path, field, len(points), f"expands to more than {MAX_RUNS} runs")
     runs = []
     for point in points:
         scenario_raw, vehicle_changes = apply_parameters(base, point, Path(path).parent)
