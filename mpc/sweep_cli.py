@@ -37,7 +37,8 @@ def add_sweep_command(subparsers) -> None:
         help="run a study (grid / Monte-Carlo over a base scenario) resumably, locally or on Dask",
         description="Run every run of a study file (see mpc/sweep_study.py for the format) that is not yet "
         "finished in the output folder, store each atomically under a hash of its parameters, and write "
-        "aggregate.csv, aggregate.md and summary.png. Running the same command again resumes the sweep.",
+        "aggregate.csv, aggregate.md and summary.png. Running the same command again resumes the sweep. "
+        "Exit status 1 if a run failed (it runs again next time), 2 for bad input.",
     )
     sweep.add_argument("study", help="bundled study name or path to a study file")
     sweep.add_argument("--out", metavar="DIR", help=f"results folder (default: {DEFAULT_OUT}/<study>)")

@@ -11,7 +11,8 @@ so a record exists only for a run whose files are complete. A run counts as done
 record parses, carries its own key and the status ``finished``, and its series exists;
 anything else (failed, interrupted, corrupt) is run again. The manifest is rebuilt from
 the records when the store is opened and rewritten atomically after every run, so it
-survives being killed at any point.
+survives being killed at any point. One sweep at a time writes to a store (opening it
+removes temporary files left by a killed writer).
 """
 
 from __future__ import annotations
