@@ -190,11 +190,14 @@ def _fail(path, field, value, allowed):
 
 
 def _flatten(table: dict, prefix: str = "", leaf=lambda value: not isinstance(value, dict)) -> dict:
-    """``{"mpc": {"horizon": [..]}}`` to ``{"mpc.horizon": [..]}``, stopping where ``leaf`` holds."""
+    """``{"mpc": {"horizon": [..]}}`` to ``{"mpc.horizon": [..]}``, stopping where ``leaf`` holds.
+
+    An empty table is a leaf too, so that the caller rejects it rather than dropping it.
+    """
     flat = {}
     for key, value in table.items():
         name = f"{prefix}{key}"
-        if leaf(value):
+        if leaf(value) or value == {}:
             flat[name] = value
         else:
             flat.update(_flatten(value, f"{name}.", leaf))

@@ -242,3 +242,16 @@ def test_sweep_killed_with_sigkill_and_rerun_stores_every_run_exactly_once(tmp_p
         series = (out / "runs" / f"{run.key}.csv").read_text().splitlines()
         assert len(series) == 1 + SAMPLES[run.controller]
         assert np.isfinite([float(x) for x in series[-1].split(",")[:3]]).all()
+
+
+@pytest.mark.parametrize("draw, field", [
+    ("headwind_mps = {}", "part[0].monte_carlo.draw.headwind_mps"),
+    ("body = {}", "part[0].monte_carlo.draw.body"),
+    ("headwind_mps = { uniform = [2, 1] }", "part[0].monte_carlo.draw.headwind_mps.uniform"),
+    ("headwind_mps = { normal = [0, 1], uniform = [0, 1] }", "part[0].monte_carlo.draw.headwind_mps"),
+])
+def test_bad_monte_carlo_draws_are_refused_not_dropped(tmp_path, draw, field):
+    text = SMALL_STUDY + f"[part.monte_carlo]\nsamples = 2\n[part.monte_carlo.draw]\n{draw}\n"
+    with pytest.raises(StudyFileError) as info:
+        load_study(write(tmp_path, text))
+    assert info.value.field == field
