@@ -3,8 +3,8 @@ PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
-# Extras installed into .venv: the test suite uses SUMO and do-mpc ('bench', also for make bench).
-EXTRAS ?= test,sumo,bench
+# Extras installed into .venv: the test suite uses SUMO, Dask and do-mpc ('bench', also for make bench).
+EXTRAS ?= test,sumo,dask,bench
 
 .PHONY: demo test validate bench clean
 

@@ -14,6 +14,7 @@ from pathlib import Path
 from benchmarks.cli import add_bench_command
 from models.errors import SpeedmpcError
 from mpc.sumo_command import add_sumo_command
+from mpc.sweep_cli import add_sweep_command
 
 
 def _progress(message: str) -> None:
@@ -238,6 +239,7 @@ def build_parser() -> argparse.ArgumentParser:
     export.set_defaults(handler=_export_c)
     add_sumo_command(commands)
     add_bench_command(commands)
+    add_sweep_command(commands)
     return parser
 
 

@@ -107,11 +107,35 @@ SERIES = (
 
 
 @dataclass
+class LoopState:
+    """Where a closed-loop run stands at a sample, before the controller acts: to continue it.
+
+    Attributes
+    ----------
+    k : int
+        Index of the sample (time ``k Ts``).
+    x : numpy.ndarray
+        Plant state ``[s, v, load]``.
+    gearbox : Gearbox
+        The plant's gearbox, with its shift timers.
+    previous : tuple of float
+        ``(throttle, brake)`` applied over the last interval.
+    """
+
+    k: int
+    x: np.ndarray
+    gearbox: Gearbox
+    previous: tuple[float, float]
+
+
+@dataclass
 class ClosedLoopResult:
     """Time series of one closed-loop run at the controller samples, its metrics and status.
 
     ``series`` holds :data:`SERIES` (``solver_status`` as strings) plus ``wheel_power``
-    and ``fallback``; ``metrics`` holds :data:`mpc.metrics.METRIC_NAMES`.
+    and ``fallback``; ``metrics`` holds :data:`mpc.metrics.METRIC_NAMES`. ``final`` is the
+    state at the sample after the last one recorded, from which a later segment continues
+    (only for a segment run with ``final_sample=False`` that did not fail, else ``None``).
     """
 
     controller: str
@@ -120,6 +144,7 @@ class ClosedLoopResult:
     success: bool = True
     status: str = "finished"
     message: str = ""
+    final: LoopState | None = None
 
     def __getattr__(self, name):
         series = self.__dict__.get("series", {})
@@ -159,6 +184,8 @@ class ClosedLoop:
         case: DrivingCase,
         plant_dt: float = PLANT_DT,
         method: str = "rk",
+        start: LoopState | None = None,
+        final_sample: bool = True,
     ):
         ts = controller.sample_time
         substeps = round(ts / plant_dt)
@@ -167,32 +194,44 @@ class ClosedLoop:
         self.model, self.controller, self.case = model, controller, case
         self.plant_dt, self.sample_time, self.substeps = plant_dt, ts, substeps
         self.plant = Plant(model, plant_dt, method, case.grade, case.wind)
-        x, gear = initial_state(model, case)
+        if start is None:
+            x, gear = initial_state(model, case)
+            self.gearbox = Gearbox(model.params, gear, full_load=model.full_load_torque)
+            controller.reset()
+            self.k0, self._previous = 0, (float(x[2]), 0.0)
+        else:
+            x, self.gearbox, self.k0, self._previous = start.x.copy(), start.gearbox, start.k, start.previous
         self.x = x
         """Plant state ``[s, v, load]`` now."""
-        self.gearbox = Gearbox(model.params, gear, full_load=model.full_load_torque)
-        controller.reset()
         self.samples = int(math.floor(case.duration / ts + 1e-9))
-        """Index of the last sample (``samples + 1`` samples in all)."""
+        """Index of the sample at ``case.duration`` (``samples + 1`` samples in all)."""
         n = self.samples
+        if n < 1 and not final_sample:
+            raise ValueError(f"run_closed_loop: a segment of {case.duration} s is shorter than the sample time {ts} s")
+        self.final_sample = final_sample
+        self.last_sample = n if final_sample else n - 1
+        """Index of the last sample recorded (a segment followed by another leaves out the one at its end)."""
         self._rows = {key: np.zeros(n + 1) for key in _ROWS}
         self._statuses: list[str] = []
-        self._previous = (float(x[2]), 0.0)
         self._command: Command | None = None
         self.k = 0
-        """Index of the next sample to take."""
+        """Index of the next sample to take, counted from the start of this run or segment."""
         self._substep = 0
-        self.status, self.message, self._last = "finished", f"simulated {case.duration} s", n
+        self.status, self.message, self._last = "finished", f"simulated {case.duration} s", self.last_sample
 
     @property
     def done(self) -> bool:
         """Whether the run is over (last sample taken, or the plant failed)."""
-        return self.status == "failed" or self.k > self.samples
+        if self.status == "failed":
+            return True
+        return self.k > self.last_sample and (self.final_sample or self._substep == self.substeps)
 
     @property
     def time(self) -> float:
         """Simulated time of the plant state :attr:`x` [s]."""
-        return (self.k - 1) * self.sample_time + self._substep * self.plant_dt if self.k else 0.0
+        if not self.k:
+            return self.k0 * self.sample_time
+        return (self.k0 + self.k - 1) * self.sample_time + self._substep * self.plant_dt
 
     def sample(self) -> Command:
         """Let the controller act at sample ``k`` on the current state; record and return its command."""
@@ -203,7 +242,7 @@ class ClosedLoop:
                 f"ClosedLoop.sample: the plant advanced {self._substep} of {self.substeps} steps since the last sample"
             )
         k, x, case, controller, gearbox = self.k, self.x, self.case, self.controller, self.gearbox
-        t = k * self.sample_time
+        t = (self.k0 + k) * self.sample_time
         preview = case.preview(t, x[0], x[1], self.sample_time, controller.horizon)
         command = controller.step(Observation(t, x.copy(), gearbox.gear, self._previous, preview, case.payload))
         _check_command(command, controller, t)
@@ -245,7 +284,7 @@ class ClosedLoop:
                 f"ClosedLoop.advance: steps = {steps}: at most {self.substeps - self._substep} left in this sample"
             )
         command, case, gearbox = self._command, self.case, self.gearbox
-        t = (self.k - 1) * self.sample_time
+        t = (self.k0 + self.k - 1) * self.sample_time
         x = self.x
         for j in range(self._substep, self._substep + steps):
             tj = t + j * self.plant_dt
@@ -299,7 +338,10 @@ class ClosedLoop:
         }
         metrics = result_metrics(series, case, model)
         status = self.status
-        return ClosedLoopResult(self.controller.name, series, metrics, status != "failed", status, self.message)
+        final = None
+        if status != "failed" and not self.final_sample and self.done:
+            final = LoopState(self.k0 + self.samples, self.x, self.gearbox, self._previous)
+        return ClosedLoopResult(self.controller.name, series, metrics, status != "failed", status, self.message, final)
 
 
 _ROWS = (
@@ -346,6 +388,8 @@ def run_closed_loop(
     plant_dt: float = PLANT_DT,
     method: str = "rk",
     progress=None,
+    start: LoopState | None = None,
+    final_sample: bool = True,
 ) -> ClosedLoopResult:
     """Run ``controller`` on the plant through ``case``.
 
@@ -360,16 +404,23 @@ def run_closed_loop(
         Plant integrator (``"rk"`` or ``"cvodes"``).
     progress : callable, optional
         Called as ``progress(done, total)`` every sample.
+    start : LoopState, optional
+        Continue from this state (the ``final`` of a previous segment) with the controller
+        as it is, instead of resetting the controller and starting settled at ``case.speed0``.
+    final_sample : bool
+        Record the sample at ``case.duration`` (with a controller step). A segment followed
+        by another leaves it out (the next segment starts with it); it needs ``case.duration``
+        of at least one sample.
 
     Returns
     -------
     ClosedLoopResult
     """
-    loop = ClosedLoop(model, controller, case, plant_dt, method)
+    loop = ClosedLoop(model, controller, case, plant_dt, method, start, final_sample)
     while not loop.done:
         loop.sample()
         if progress:
-            progress(loop.k, loop.samples + 1)
+            progress(loop.k, loop.last_sample + 1)
         if loop.done:
             break
         loop.advance()

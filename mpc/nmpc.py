@@ -280,12 +280,13 @@ class SpeedTrackingOCP:
         z = ca.vertcat(w, self.nlp["g"])
         lbz, ubz = ca.vertcat(lbw_, ca.DM.zeros(n_g)), ca.vertcat(ubw_, ca.DM.zeros(n_g))
         gradient = ca.gradient(cost, w) + ca.mtimes(ca.jacobian(self.nlp["g"], w).T, lam_g) + lam_x
+        # fmax and the infinity norm skip NaN, so a NaN anywhere shows in the sum instead
         self.kkt = ca.Function(
             "kkt",
             [w, p, lam_x, lam_g],
-            [ca.mmax(ca.fmax(ca.fmax(lbz - z, z - ubz), 0.0)), ca.norm_inf(gradient)],
+            [ca.mmax(ca.fmax(ca.fmax(lbz - z, z - ubz), 0.0)), ca.norm_inf(gradient), ca.sum1(z) + ca.sum1(gradient)],
             ["x", "p", "lam_x", "lam_g"],
-            ["pr_inf", "du_inf"],
+            ["pr_inf", "du_inf", "sum"],
         )
         self.solver = self._build_solver()
 
@@ -400,8 +401,13 @@ class SpeedTrackingOCP:
         stats = self.solver.stats()
         w, lam_x, lam_g = (np.array(out[key]).ravel() for key in ("x", "lam_x", "lam_g"))
         status = str(stats.get("return_status", "unknown"))
-        residuals = tuple(float(value) for value in self.kkt(w, params, lam_x, lam_g))
+        residuals = self._residuals(w, params, lam_x, lam_g)
         return (w, lam_x, lam_g), status, int(stats.get("iter_count", 0)), bool(stats.get("success", False)), residuals
+
+    def _residuals(self, w, params, lam_x, lam_g) -> tuple[float, float]:
+        """Primal and dual infeasibility of an iterate; both NaN if anything in it is not finite."""
+        primal, dual, total = (float(value) for value in self.kkt(w, params, lam_x, lam_g))
+        return (primal, dual) if math.isfinite(total) else (math.nan, math.nan)
 
     def _solve_sqp(self, params, guess, lam_x, lam_g):
         s = self.settings
@@ -410,7 +416,7 @@ class SpeedTrackingOCP:
         lam_g = np.zeros(len(self.bounds["lbg"])) if lam_g is None else np.asarray(lam_g, dtype=float)
         iterations = 0
         while True:
-            primal, dual = residuals = tuple(float(value) for value in self.kkt(w, params, lam_x, lam_g))
+            primal, dual = residuals = self._residuals(w, params, lam_x, lam_g)
             iterate = (w, lam_x, lam_g)
             if not (math.isfinite(primal) and math.isfinite(dual)):
                 return iterate, "Non_Finite_Iterate", iterations, False, residuals

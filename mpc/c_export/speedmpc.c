@@ -165,14 +165,19 @@ static int cold_start(speedmpc_workspace *ws, const double u0[2]) {
     return 0;
 }
 
+/* Primal and dual infeasibility of the iterate; both NaN if anything in it is not finite. */
 static int kkt(speedmpc_workspace *ws, double *primal, double *dual) {
+    double total;
     ws->arg[0] = ws->w;
     ws->arg[1] = ws->params;
     ws->arg[2] = ws->lam_x;
     ws->arg[3] = ws->lam_g;
     ws->res[0] = primal;
     ws->res[1] = dual;
-    return speedmpc_kkt(ws->arg, ws->res, ws->iw, ws->work, ws->memory_id[MEM_KKT]);
+    ws->res[2] = &total; /* fmax and the infinity norm skip NaN; the sum does not */
+    if (speedmpc_kkt(ws->arg, ws->res, ws->iw, ws->work, ws->memory_id[MEM_KKT])) return 1;
+    if (!isfinite(total)) *primal = *dual = NAN;
+    return 0;
 }
 
 static int sqp_iteration(speedmpc_workspace *ws) {
