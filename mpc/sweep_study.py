@@ -60,7 +60,7 @@ import numpy as np
 from models.errors import InputFileError, ScenarioFileError, VehicleFileError
 from models.vehicle_file import SCHEMA, parse_vehicle, read_toml
 from mpc.study import check_controller_tables
-from scenarios.scenario import CONTROLLERS, Scenario, parse_scenario, scenario_path
+from scenarios.scenario import CONTROLLERS, Scenario, bundled_or_given_path, parse_scenario, scenario_path
 
 SCENARIO_PARAMETERS = ("payload_kg", "grade_pct", "headwind_mps", "speed_kmh", "vehicle")
 DISTRIBUTIONS = ("uniform", "normal", "choice")
@@ -137,13 +137,7 @@ def bundled_study_names() -> list[str]:
 
 def study_path(name_or_path: str | Path) -> Path:
     """Path of a bundled study name, or the given path."""
-    text = str(name_or_path)
-    if text.endswith(".toml") or "/" in text or Path(text).exists():
-        return Path(text)
-    names = bundled_study_names()
-    if text not in names:
-        raise StudyFileError(text, "", text, f"no bundled study of that name; choose one of {names}")
-    return Path(str(resources.files("scenarios") / "studies" / f"{text}.toml"))
+    return bundled_or_given_path(name_or_path, "studies", StudyFileError, "study")
 
 
 def run_key(scenario_raw: dict, vehicle_changes: dict, controller: str) -> str:

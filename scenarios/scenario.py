@@ -130,13 +130,30 @@ def scenario_path(name_or_path: str | Path) -> Path:
     ScenarioFileError
         If it is neither an existing file nor a bundled name.
     """
+    return bundled_or_given_path(name_or_path, "files", ScenarioFileError, "scenario")
+
+
+def bundled_or_given_path(name_or_path: str | Path, folder: str, error_cls, kind: str) -> Path:
+    """A path as given (a ``.toml`` name, a path or an existing file), or the bundled file of a name.
+
+    Parameters
+    ----------
+    name_or_path : str or Path
+    folder : str
+        Folder of the bundled files inside the ``scenarios`` package.
+    error_cls : type
+        :class:`models.errors.InputFileError` subclass raised for an unknown name.
+    kind : str
+        What the files are, for the error message.
+    """
     text = str(name_or_path)
     if text.endswith(".toml") or "/" in text or Path(text).exists():
         return Path(text)
-    names = bundled_scenario_names()
+    bundled = resources.files("scenarios") / folder
+    names = sorted(p.name[: -len(".toml")] for p in bundled.iterdir() if p.name.endswith(".toml"))
     if text not in names:
-        raise ScenarioFileError(text, "", text, f"no bundled scenario of that name; choose one of {names}")
-    return Path(str(resources.files("scenarios") / "files" / f"{text}.toml"))
+        raise error_cls(text, "", text, f"no bundled {kind} of that name; choose one of {names}")
+    return Path(str(bundled / f"{text}.toml"))
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
