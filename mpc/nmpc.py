@@ -21,7 +21,7 @@ Solvers (:class:`MPCSettings.solver`): ``"ipopt"`` (exact Hessian); ``"sqp"`` an
 (Gauss-Newton SQP with the code-generable ``qrqp`` QP solver, so every QP is convex and line
 searches see descent directions). The SQP is driven one iteration at a time: each iteration is
 one call of CasADi's ``sqpmethod`` limited to a single iteration (QP plus line search), and the
-loop stops when the KKT residuals (:attr:`SpeedTrackingOCP.kkt`, the same primal and dual
+loop stops after at least one iteration when the KKT residuals (:attr:`SpeedTrackingOCP.kkt`, the same primal and dual
 infeasibility ``sqpmethod`` tests) are below the tolerances or at the iteration cap
 (``max_iter`` for ``"sqp"``, ``rti_iterations`` for ``"rti"``). That loop is what the exported
 C controller (:mod:`mpc.export_c`) runs too, so status and iteration count mean the same in
@@ -101,8 +101,11 @@ class MPCSettings:
     """Iteration limit of IPOPT and SQP."""
     rti_iterations: int = 3
     """SQP iterations per sample in ``rti`` mode."""
-    line_search_iterations: int = 3
-    """Line-search iterations of the SQP paths (0: full steps)."""
+    line_search_iterations: int = 8
+    """Line-search iterations of the SQP paths (0: full steps). When the merit function has not
+    decreased after the last one the step is taken anyway, so too few let the Gauss-Newton
+    iterates cycle where a soft constraint's penalty switches on (3 left 6 of 501 steps of the
+    benchmark drive at the iteration cap; 8 leave none)."""
     qp_max_iter: int = 200
     """Iteration cap of the QP solver in ``sqp`` and ``rti`` mode (an active-set solver may
     need one iteration per bound that becomes active)."""
@@ -279,7 +282,8 @@ class SpeedTrackingOCP:
         lbw_, ubw_ = ca.DM(lbw), ca.DM(ubw)
         z = ca.vertcat(w, self.nlp["g"])
         lbz, ubz = ca.vertcat(lbw_, ca.DM.zeros(n_g)), ca.vertcat(ubw_, ca.DM.zeros(n_g))
-        gradient = ca.gradient(cost, w) + ca.mtimes(ca.jacobian(self.nlp["g"], w).T, lam_g) + lam_x
+        # one reverse sweep through the intervals (cheaper than the constraint Jacobian)
+        gradient = ca.gradient(cost + ca.dot(lam_g, self.nlp["g"]), w) + lam_x
         # fmax and the infinity norm skip NaN, so a NaN anywhere shows in the sum instead
         self.kkt = ca.Function(
             "kkt",
@@ -323,6 +327,7 @@ class SpeedTrackingOCP:
             "error_on_fail": False,
             "max_iter": 1,
             "max_iter_ls": s.line_search_iterations,
+            "calc_lam_p": False,  # parameter multipliers are not used: skips a gradient evaluation
             "tol_pr": 0.0,
             "tol_du": 0.0,
         }
@@ -416,6 +421,11 @@ class SpeedTrackingOCP:
         lam_g = np.zeros(len(self.bounds["lbg"])) if lam_g is None else np.asarray(lam_g, dtype=float)
         iterations = 0
         while True:
+            # at least one iteration: a warm start is never already optimal for new measurements,
+            # so testing it first would only cost a KKT evaluation
+            out = self.solver(**self.bounds, x0=w, p=params, lam_x0=lam_x, lam_g0=lam_g)
+            iterations += 1
+            w, lam_x, lam_g = (np.array(out[key]).ravel() for key in ("x", "lam_x", "lam_g"))
             primal, dual = residuals = self._residuals(w, params, lam_x, lam_g)
             iterate = (w, lam_x, lam_g)
             if not (math.isfinite(primal) and math.isfinite(dual)):
@@ -424,9 +434,6 @@ class SpeedTrackingOCP:
                 return iterate, "Solve_Succeeded", iterations, True, residuals
             if iterations == self.iteration_cap:
                 return iterate, "Maximum_Iterations_Exceeded", iterations, s.solver == "rti", residuals
-            out = self.solver(**self.bounds, x0=w, p=params, lam_x0=lam_x, lam_g0=lam_g)
-            iterations += 1
-            w, lam_x, lam_g = (np.array(out[key]).ravel() for key in ("x", "lam_x", "lam_g"))
 
     def initial_guess(self, params: np.ndarray, x0, u0) -> np.ndarray:
         """A cold-start guess: the input held and the states rolled out through the model.

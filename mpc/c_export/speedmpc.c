@@ -208,6 +208,9 @@ static int solve(speedmpc_workspace *ws, speedmpc_output *out, int *accepted) {
     double primal = NAN, dual = NAN;
     out->iterations = 0;
     for (;;) {
+        /* at least one iteration: a warm start is never already optimal for new measurements */
+        if (sqp_iteration(ws)) return SPEEDMPC_SOLVER_ERROR;
+        out->iterations += 1;
         if (kkt(ws, &primal, &dual)) return SPEEDMPC_SOLVER_ERROR;
         out->primal_infeasibility = primal;
         out->dual_infeasibility = dual;
@@ -223,8 +226,6 @@ static int solve(speedmpc_workspace *ws, speedmpc_output *out, int *accepted) {
             *accepted = SPEEDMPC_RTI;
             return SPEEDMPC_CAP_REACHED;
         }
-        if (sqp_iteration(ws)) return SPEEDMPC_SOLVER_ERROR;
-        out->iterations += 1;
     }
 }
 
