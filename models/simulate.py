@@ -1,14 +1,26 @@
 """Open-loop simulation of the plant with CasADi integrators and discrete gears.
 
-The plant is integrated step by step (``dt``): inputs are held over a step (zero-order
-hold, sampled at its start), the grade is a function of position and the headwind a
-function of time *inside* the integrated right-hand side, and the discrete gearbox shifts
-between steps. Three steppers share that loop:
+The plant is integrated on a grid of steps (``dt``): inputs are held over a step
+(zero-order hold, sampled at its start), the grade is a function of position and the
+headwind a function of time *inside* the integrated right-hand side, the discrete gearbox
+shifts between steps, and after every step the speed is clamped to ``>= 0`` and the load
+to ``[0, 1]``. Three integrators share that grid:
 
 * ``"cvodes"``: SUNDIALS CVODES through CasADi, the accurate reference (tight tolerances);
 * ``"rk"``: CasADi's fixed-step explicit Runge-Kutta (RK4), ``rk_substeps`` per step;
 * ``"scipy"``: ``scipy.integrate.solve_ivp`` on the same CasADi right-hand side, used as an
   independent reference in tests and benchmarks.
+
+:func:`simulate` integrates the steps in chunks (:meth:`Plant.steps`): one integrator call
+covers many steps with the gear held (``rk``: a CasADi ``mapaccum`` of the clamped one-step
+integrator; ``cvodes``: one integrator with the step grid as output grid and the inputs
+piecewise constant on it; ``scipy``: one ``solve_ivp`` per run of steps with unchanged
+inputs, ``t_eval`` on the step grid). The gearbox is then replayed over the chunk's states
+step by step; at the first step where it changes gear or shift factor (or the stop
+condition is met, or a state is not finite) the states after it are dropped and the next
+chunk starts there. The result is that of one integrator call per step: the same gears, and
+for ``rk`` the same states to rounding; ``cvodes`` and ``scipy`` do not restart at every
+step, so they agree with a per-step run to their tolerance.
 """
 
 from __future__ import annotations
@@ -25,6 +37,10 @@ from models.dynamics import OUTPUT_NAMES, VehicleModel
 from models.gears import Gearbox, schedule_gear
 
 METHODS = ("cvodes", "rk", "scipy")
+FIRST_CHUNK = 16
+"""Steps integrated in one call after a gear change (the chunk length doubles from there)."""
+LONGEST_CHUNK = 256
+"""Most steps integrated in one call."""
 
 
 @dataclass(frozen=True)
@@ -129,8 +145,51 @@ def _as_function(value, name: str) -> Callable[[float], float]:
     raise ValueError(f"simulate: {name} = {value!r}: must be a number in [0, 1] or a function of time")
 
 
+class _Inputs:
+    """Throttle and brake of every step, each evaluated once, in order, and checked."""
+
+    def __init__(self, throttle_fn, brake_fn, dt: float, n: int):
+        self.throttle_fn, self.brake_fn, self.dt = throttle_fn, brake_fn, dt
+        self.values = np.zeros((n + 1, 2))
+        self.throttles: list[float] = []
+        self.error: str | None = None
+
+    def throttle(self, k: int) -> float:
+        """Throttle of step ``k``; ``ValueError`` if an input of a step up to ``k`` is outside [0, 1]."""
+        while len(self.throttles) <= k:
+            self._evaluate_next()
+        return self.throttles[k]
+
+    def valid_steps(self, k: int, m: int) -> int:
+        """How many of the ``m`` steps from ``k`` have valid inputs (the error waits for :meth:`throttle`)."""
+        try:
+            self.throttle(k + m - 1)
+        except ValueError:
+            return len(self.throttles) - k
+        return m
+
+    def _evaluate_next(self) -> None:
+        if self.error is None:
+            k = len(self.throttles)
+            t = k * self.dt
+            u = (float(self.throttle_fn(t)), float(self.brake_fn(t)))
+            if 0.0 <= u[0] <= 1.0 and 0.0 <= u[1] <= 1.0:
+                self.values[k] = u
+                self.throttles.append(u[0])
+                return
+            self.error = f"simulate: at t = {t:.3f} s throttle = {u[0]!r}, brake = {u[1]!r}: both must lie in [0, 1]"
+        raise ValueError(self.error)
+
+
+def _power_of_two_at_most(m: int) -> int:
+    return 1 << (m.bit_length() - 1)
+
+
 class Plant:
-    """One-step integrator of a vehicle on a road, for a chosen method.
+    """Integrator of a vehicle on a road over steps of ``dt``, for a chosen method.
+
+    :meth:`step` integrates one step; :meth:`steps` integrates many consecutive steps with
+    the gear held, in one call of the integrator.
 
     Parameters
     ----------
@@ -175,12 +234,15 @@ class Plant:
         rhs = model.ode(x, p[0:2], d, p[3], p[4])
         self.rhs = ca.Function("rhs", [tau, x, p], [rhs], ["t", "x", "p"], ["xdot"])
         dae = {"x": x, "p": p, "t": tau, "ode": rhs}
+        self._cvodes_options = {"abstol": tolerance, "reltol": tolerance, "max_num_steps": 100000}
+        self._chunks: dict[int, ca.Function] = {}
+        """Many-step functions by number of steps, built when first needed."""
         if method == "cvodes":
-            opts = {"abstol": tolerance, "reltol": tolerance, "max_num_steps": 100000}
-            self.integrator = ca.integrator("plant", "cvodes", dae, 0.0, dt, opts)
+            self.integrator = ca.integrator("plant", "cvodes", dae, 0.0, dt, self._cvodes_options)
         elif method == "rk":
             opts = {"number_of_finite_elements": rk_substeps, "simplify": True}
             self.integrator = ca.integrator("plant", "rk", dae, 0.0, dt, opts)
+            self._rk_step = self._clamped_rk_step()
         else:
             self.integrator = None
 
@@ -189,17 +251,121 @@ class Plant:
         p = [throttle, brake, payload, ratio, shift_factor, t_start]
         if self.integrator is not None:
             return np.array(self.integrator(x0=x, p=p)["xf"]).ravel()
-        rhs = self.rhs
+        return self._solve_ivp(x, p, self.dt)[-1]
+
+    def steps(self, x, controls, payload, ratio, shift_factor, t_start) -> np.ndarray:
+        """States after each of consecutive steps from ``x``, the gear held, clamped after every step.
+
+        Every step holds its own throttle and brake (zero-order hold); after every step the
+        speed is clamped to ``>= 0`` and the load to ``[0, 1]``, as :func:`simulate` does.
+
+        Parameters
+        ----------
+        x : array_like
+            State ``[s, v, load]`` at ``t_start``.
+        controls : numpy.ndarray
+            ``(m, 2)``: throttle and brake of each step.
+        payload, ratio, shift_factor : float
+            Extra mass [kg], gearbox ratio and transmitted torque share, held over all steps.
+        t_start : float
+            Time [s] at ``x``.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(m', 3)`` states at the ends of the first ``m' <= m`` steps. ``"rk"`` returns
+            all of them; ``"cvodes"`` and ``"scipy"``, which integrate across steps, stop
+            after the first step at which a clamp acts (the steps after it started from the
+            unclamped state). A non-finite state ends the array, unclamped.
+
+        Raises
+        ------
+        RuntimeError
+            If the integrator fails somewhere in the steps.
+        """
+        controls = np.asarray(controls, dtype=float)
+        m = len(controls)
+        if self.method == "rk":
+            return self._rk_steps(x, controls, payload, ratio, shift_factor, t_start)
+        if self.method == "cvodes":
+            held = np.array([[payload, ratio, shift_factor, t_start]])
+            states = np.array(self._cvodes_chunk(m)(x0=x, p=held.T, u=controls.T)["xf"]).T
+        else:
+            states = np.zeros((m, 3))
+            x0, i = np.asarray(x, dtype=float), 0
+            while i < m:  # one solve_ivp per run of steps with unchanged inputs
+                j = i + 1
+                while j < m and controls[j, 0] == controls[i, 0] and controls[j, 1] == controls[i, 1]:
+                    j += 1
+                p = [controls[i, 0], controls[i, 1], payload, ratio, shift_factor, t_start + i * self.dt]
+                grid = np.arange(1, j - i + 1) * self.dt
+                states[i:j] = self._solve_ivp(x0, p, grid[-1], grid)
+                x0, i = states[j - 1], j
+        return _clamp_until_first_change(states)
+
+    def _rk_steps(self, x, controls, payload, ratio, shift_factor, t_start):
+        m = len(controls)
+        held = np.array([payload, ratio, shift_factor])[:, None] * np.ones(m)
+        times = t_start + np.arange(m) * self.dt
+        states, unclamped = self._rk_chunk(m)(x, np.vstack([controls.T, held, times]))
+        states = np.array(states).T
+        bad = np.nonzero(~np.isfinite(np.array(unclamped).ravel()))[0]
+        if len(bad):
+            states = states[: bad[0] + 1]
+            states[-1] = np.nan
+        return states
+
+    def _clamped_rk_step(self) -> ca.Function:
+        """``(x, p) -> (clamped state after one step, sum of the unclamped state)``."""
+        x, p = ca.MX.sym("x", 3), ca.MX.sym("p", 6)
+        xf = self.integrator(x0=x, p=p)["xf"]
+        v, load = xf[1], xf[2]
+        clamped = ca.vertcat(xf[0], ca.if_else(v < 0, 0, v), ca.if_else(load < 0, 0, ca.if_else(load > 1, 1, load)))
+        # the sum is non-finite exactly when an entry of the unclamped state is (if_else keeps NaN, not inf)
+        return ca.Function("plant_step", [x, p], [clamped, ca.sum1(xf)]).expand()
+
+    def _rk_chunk(self, m: int) -> ca.Function:
+        if m not in self._chunks:
+            self._chunks[m] = self._rk_step.mapaccum(f"plant_steps_{m}", m)
+        return self._chunks[m]
+
+    def _cvodes_chunk(self, m: int) -> ca.Function:
+        if m not in self._chunks:
+            x, tau, u, held = ca.SX.sym("x", 3), ca.SX.sym("t"), ca.SX.sym("u", 2), ca.SX.sym("held", 4)
+            dae = {"x": x, "u": u, "p": held, "t": tau, "ode": self.rhs(tau, x, ca.vertcat(u, held))}
+            grid = [(i + 1) * self.dt for i in range(m)]
+            # failures are expected where a chunk runs on past a gear change: raised, not printed
+            opts = self._cvodes_options | {"disable_internal_warnings": True}
+            self._chunks[m] = ca.integrator(f"plant_steps_{m}", "cvodes", dae, 0.0, grid, opts)
+        return self._chunks[m]
+
+    def _solve_ivp(self, x, p, t_end: float, t_eval=None):
+        rhs, held = self.rhs, ca.DM(p)
 
         def fun(t, y):
-            return np.array(rhs(t, y, p)).ravel()
+            return rhs(t, y, held).full().ravel()
 
         sol = solve_ivp(
-            fun, (0.0, self.dt), np.asarray(x, dtype=float), method="DOP853", rtol=self.tolerance, atol=self.tolerance
+            fun, (0.0, t_end), np.asarray(x, dtype=float), method="DOP853", rtol=self.tolerance,
+            atol=self.tolerance, t_eval=t_eval,
         )
         if not sol.success:
             raise RuntimeError(f"solve_ivp failed: {sol.message}")
-        return sol.y[:, -1]
+        return sol.y.T
+
+
+def _clamp_until_first_change(states: np.ndarray) -> np.ndarray:
+    """``states`` up to the first row a clamp changes (clamped) or that is not finite (as is)."""
+    v, load = states[:, 1], states[:, 2]
+    finite = np.isfinite(states).all(axis=1)
+    hits = np.nonzero(~finite | (v < 0) | (load < 0) | (load > 1))[0]
+    if not len(hits):
+        return states
+    states = states[: hits[0] + 1].copy()
+    if finite[hits[0]]:
+        states[-1, 1] = max(states[-1, 1], 0.0)
+        states[-1, 2] = min(max(states[-1, 2], 0.0), 1.0)
+    return states
 
 
 def simulate(
@@ -268,39 +434,56 @@ def simulate(
             p, gear0 if gear0 is not None else schedule_gear(p, speed0, u0), full_load=model.full_load_torque
         )
     n = int(math.ceil(duration / dt - 1e-9))
+    inputs = _Inputs(throttle_fn, brake_fn, dt, n)
     xs = np.zeros((n + 1, 3))
-    us = np.zeros((n + 1, 2))
     gears = np.zeros(n + 1, dtype=int)
     ratios = np.zeros(n + 1)
     factors = np.ones(n + 1)
     x = np.array([0.0, speed0, u0 if load0 is None else load0])
+    gearbox.update(x[1], inputs.throttle(0), 0.0)
+    xs[0], gears[0], ratios[0], factors[0] = x, gearbox.gear, gearbox.ratio, gearbox.shift_factor
     status, message, last = "finished", f"simulated {duration} s", n
-    for k in range(n + 1):
-        t = k * dt
-        u = (float(throttle_fn(t)), float(brake_fn(t)))
-        if not (0.0 <= u[0] <= 1.0 and 0.0 <= u[1] <= 1.0):
-            raise ValueError(
-                f"simulate: at t = {t:.3f} s throttle = {u[0]!r}, brake = {u[1]!r}: both must lie in [0, 1]"
-            )
-        gearbox.update(x[1], u[0], dt if k else 0.0)
-        xs[k], us[k], gears[k], ratios[k], factors[k] = x, u, gearbox.gear, gearbox.ratio, gearbox.shift_factor
-        if stop_speed is not None and x[1] >= stop_speed:
-            status, message, last = "stopped", f"reached {stop_speed} m/s", k
-            break
-        if k == n:
-            break
+    if stop_speed is not None and x[1] >= stop_speed:
+        status, message, last = "stopped", f"reached {stop_speed} m/s", 0
+    k, chunk = 0, FIRST_CHUNK
+    while status == "finished" and k < n:
+        # integrate a chunk of steps with the gear held, then replay the gearbox over its states
+        m = _power_of_two_at_most(inputs.valid_steps(k, min(chunk, n - k)))
+        gear, ratio, factor = gearbox.gear, gearbox.ratio, gearbox.shift_factor
         try:
-            x = plant.step(x, u[0], u[1], payload, gearbox.ratio, gearbox.shift_factor, t)
+            states = plant.steps(x, inputs.values[k : k + m], payload, ratio, factor, k * dt)
         except RuntimeError as exc:
-            status, message, last = "failed", f"integration failed at t = {t:.3f} s: {exc}", k
+            if m > 1:
+                chunk = m // 2  # find the failing step by bisection
+                continue
+            status, message, last = "failed", f"integration failed at t = {k * dt:.3f} s: {exc}", k
             break
-        if not np.all(np.isfinite(x)):
-            status, message, last = "failed", f"non-finite state at t = {t + dt:.3f} s", k
-            break
-        x[1] = max(x[1], 0.0)
-        x[2] = min(max(x[2], 0.0), 1.0)
+        finite = len(states) if np.all(np.isfinite(states[-1])) else len(states) - 1
+        j, changed = k, False
+        for v in states[:finite, 1].tolist():
+            j += 1
+            gearbox.update(v, inputs.throttle(j), dt)
+            if stop_speed is not None and v >= stop_speed:
+                status, message, last = "stopped", f"reached {stop_speed} m/s", j
+                break
+            if gearbox.gear != gear or gearbox.shift_factor != factor:
+                changed = True
+                break
+        else:
+            if finite < len(states):
+                status, message, last = "failed", f"non-finite state at t = {j * dt + dt:.3f} s", j
+        if j > k:
+            xs[k + 1 : j + 1] = states[: j - k]
+            gears[k + 1 : j + 1], ratios[k + 1 : j + 1], factors[k + 1 : j + 1] = gear, ratio, factor
+            gears[j], ratios[j], factors[j] = gearbox.gear, gearbox.ratio, gearbox.shift_factor
+            x = states[j - k - 1]
+        if changed:
+            chunk = FIRST_CHUNK
+        elif j - k == m:
+            chunk = min(2 * chunk, LONGEST_CHUNK)
+        k = j
     sl = slice(0, last + 1)
-    xs, us, gears, ratios, factors = xs[sl], us[sl], gears[sl], ratios[sl], factors[sl]
+    xs, us, gears, ratios, factors = xs[sl], inputs.values[sl], gears[sl], ratios[sl], factors[sl]
     t = np.arange(last + 1) * dt
     grades = plant.grade(xs[:, 0])
     winds = plant.wind(t)
