@@ -273,10 +273,11 @@ class Plant:
         Returns
         -------
         numpy.ndarray
-            ``(m', 3)`` states at the ends of the first ``m' <= m`` steps. ``"rk"`` returns
-            all of them; ``"cvodes"`` and ``"scipy"``, which integrate across steps, stop
-            after the first step at which a clamp acts (the steps after it started from the
-            unclamped state). A non-finite state ends the array, unclamped.
+            ``(m', 3)`` states at the ends of the first ``m' <= m`` steps. ``"rk"`` (one
+            ``mapaccum`` call) returns all of them. ``"cvodes"`` and ``"scipy"`` take one call
+            per run of steps with unchanged inputs (``cvodes`` also splits runs into powers of
+            two), integrating across the steps of a run, and stop after the first step at
+            which a clamp acts. A non-finite state ends the array, unclamped.
 
         Raises
         ------
@@ -284,24 +285,28 @@ class Plant:
             If the integrator fails somewhere in the steps.
         """
         controls = np.asarray(controls, dtype=float)
-        m = len(controls)
         if self.method == "rk":
             return self._rk_steps(x, controls, payload, ratio, shift_factor, t_start)
-        if self.method == "cvodes":
-            held = np.array([[payload, ratio, shift_factor, t_start]])
-            states = np.array(self._cvodes_chunk(m)(x0=x, p=held.T, u=controls.T)["xf"]).T
-        else:
-            states = np.zeros((m, 3))
-            x0, i = np.asarray(x, dtype=float), 0
-            while i < m:  # one solve_ivp per run of steps with unchanged inputs
-                j = i + 1
-                while j < m and controls[j, 0] == controls[i, 0] and controls[j, 1] == controls[i, 1]:
-                    j += 1
-                p = [controls[i, 0], controls[i, 1], payload, ratio, shift_factor, t_start + i * self.dt]
+        m = len(controls)
+        states, i = np.zeros((m, 3)), 0
+        while i < m:  # one call per run of steps with unchanged inputs: the solvers restart at input changes
+            j = i + 1
+            while j < m and controls[j, 0] == controls[i, 0] and controls[j, 1] == controls[i, 1]:
+                j += 1
+            p = [controls[i, 0], controls[i, 1], payload, ratio, shift_factor, t_start + i * self.dt]
+            x0 = x if i == 0 else states[i - 1]
+            if self.method == "cvodes":
+                j = i + _power_of_two_at_most(j - i)  # a few grid sizes, so few integrators to build
+                run = np.array(self._cvodes_grid(j - i)(x0=x0, p=p)["xf"]).T
+            else:
                 grid = np.arange(1, j - i + 1) * self.dt
-                states[i:j] = self._solve_ivp(x0, p, grid[-1], grid)
-                x0, i = states[j - 1], j
-        return _clamp_until_first_change(states)
+                run = self._solve_ivp(x0, p, grid[-1], grid)
+            kept = _clamp_until_first_change(run)
+            states[i : i + len(kept)] = kept
+            i += len(kept)
+            if len(kept) < len(run) or not np.all(np.isfinite(kept[-1])):
+                break
+        return states[:i]
 
     def _rk_steps(self, x, controls, payload, ratio, shift_factor, t_start):
         m = len(controls)
@@ -329,14 +334,12 @@ class Plant:
             self._chunks[m] = self._rk_step.mapaccum(f"plant_steps_{m}", m)
         return self._chunks[m]
 
-    def _cvodes_chunk(self, m: int) -> ca.Function:
+    def _cvodes_grid(self, m: int) -> ca.Function:
         if m not in self._chunks:
-            x, tau, u, held = ca.SX.sym("x", 3), ca.SX.sym("t"), ca.SX.sym("u", 2), ca.SX.sym("held", 4)
-            dae = {"x": x, "u": u, "p": held, "t": tau, "ode": self.rhs(tau, x, ca.vertcat(u, held))}
+            x, tau, p = ca.SX.sym("x", 3), ca.SX.sym("t"), ca.SX.sym("p", 6)
+            dae = {"x": x, "p": p, "t": tau, "ode": self.rhs(tau, x, p)}
             grid = [(i + 1) * self.dt for i in range(m)]
-            # failures are expected where a chunk runs on past a gear change: raised, not printed
-            opts = self._cvodes_options | {"disable_internal_warnings": True}
-            self._chunks[m] = ca.integrator(f"plant_steps_{m}", "cvodes", dae, 0.0, grid, opts)
+            self._chunks[m] = ca.integrator(f"plant_steps_{m}", "cvodes", dae, 0.0, grid, self._cvodes_options)
         return self._chunks[m]
 
     def _solve_ivp(self, x, p, t_end: float, t_eval=None):
