@@ -234,9 +234,10 @@ def markdown(report: dict) -> str:
         "`models.simulate.simulate` on the production car (dt = 0.01 s, discrete gears), the same chunked driver "
         "for every method: many steps per integrator call with the gear held, the gearbox replayed over the states "
         "in Python, a new call from the first step where it shifts. `rk` (CasADi RK4, substeps per step) takes a "
-        "chunk in one call of a `mapaccum`, `cvodes` (CasADi CVODES) in one call with the step grid as output grid, "
-        "`scipy` (`solve_ivp` DOP853 on the same CasADi right-hand side) in one call per run of steps with "
-        "unchanged inputs and gear, `t_eval` on the step grid. Accuracy: largest speed error against DOP853 at "
+        "chunk in one call of a `mapaccum`; the adaptive methods restart where the inputs change, with one call "
+        "per run of steps with unchanged inputs and gear: `cvodes` (CasADi CVODES) with the step grid as output "
+        "grid, `scipy` (`solve_ivp` DOP853 on the same CasADi right-hand side) with `t_eval` on the step grid. "
+        "Accuracy: largest speed error against DOP853 at "
         "1e-13 with the same gear sequence; each method is timed at its loosest setting meeting "
         f"{report['config']['plant_target']:g} m/s. The drive cycle replays open loop the throttle and brake a PI "
         "controller applied in closed loop over the NEDC repeated to the run's length.",

@@ -3,12 +3,11 @@
 Two runs of the production car through :func:`models.simulate.simulate` (dt = 0.01 s,
 discrete gears), the same chunked driver for every method: many steps per integrator call
 with the gear held, the gearbox replayed over the states in Python, a new call from the
-first step where it shifts. ``rk`` takes a chunk in one call of a CasADi ``mapaccum``,
-``cvodes`` in one call of an integrator with the step grid as output grid; ``scipy`` gets
-the same advantage as far as its API allows: one ``solve_ivp`` call per run of steps with
-unchanged inputs and gear, ``t_eval`` on the step grid (inputs change at most every step,
-and every 0.2 s in the drive cycle, so it restarts more often than CVODES, which CasADi
-takes across input changes on its grid).
+first step where it shifts. ``rk`` takes a chunk in one call of a CasADi ``mapaccum``.
+The adaptive methods restart where the inputs change (every 0.2 s in the drive cycle):
+``cvodes`` takes one call of an integrator with the step grid as output grid per run of
+steps with unchanged inputs, and ``scipy`` gets the same: one ``solve_ivp`` call per run of
+steps with unchanged inputs and gear, ``t_eval`` on the step grid, instead of one per step.
 
 * ``full_throttle``: full throttle from standstill to top speed (150 s);
 * ``drive_cycle``: a 30-minute drive, the throttle and brake a PI controller applied in

@@ -12,10 +12,10 @@ to ``[0, 1]``. Three integrators share that grid:
   independent reference in tests and benchmarks.
 
 :func:`simulate` integrates the steps in chunks (:meth:`Plant.steps`): one integrator call
-covers many steps with the gear held (``rk``: a CasADi ``mapaccum`` of the clamped one-step
-integrator; ``cvodes``: one integrator with the step grid as output grid and the inputs
-piecewise constant on it; ``scipy``: one ``solve_ivp`` per run of steps with unchanged
-inputs, ``t_eval`` on the step grid). The gearbox is then replayed over the chunk's states
+covers many steps with the gear held: for ``rk`` a CasADi ``mapaccum`` of the clamped
+one-step integrator; the adaptive methods restart where the inputs change, with one call per
+run of steps with unchanged inputs (``cvodes``: an integrator with the step grid as output
+grid; ``scipy``: ``solve_ivp`` with ``t_eval`` on the step grid). The gearbox is then replayed over the chunk's states
 step by step; at the first step where it changes gear or shift factor (or the stop
 condition is met, or a state is not finite) the states after it are dropped and the next
 chunk starts there. The result is that of one integrator call per step: the same gears, and
