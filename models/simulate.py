@@ -253,7 +253,7 @@ class Plant:
             return np.array(self.integrator(x0=x, p=p)["xf"]).ravel()
         return self._solve_ivp(x, p, self.dt)[-1]
 
-    def steps(self, x, controls, payload, ratio, shift_factor, t_start) -> np.ndarray:
+    def steps(self, x, controls, payload, ratio, shift_factor, times) -> np.ndarray:
         """States after each of consecutive steps from ``x``, the gear held, clamped after every step.
 
         Every step holds its own throttle and brake (zero-order hold); after every step the
@@ -262,13 +262,13 @@ class Plant:
         Parameters
         ----------
         x : array_like
-            State ``[s, v, load]`` at ``t_start``.
+            State ``[s, v, load]`` at ``times[0]``.
         controls : numpy.ndarray
             ``(m, 2)``: throttle and brake of each step.
         payload, ratio, shift_factor : float
             Extra mass [kg], gearbox ratio and transmitted torque share, held over all steps.
-        t_start : float
-            Time [s] at ``x``.
+        times : numpy.ndarray
+            ``(m,)``: start time [s] of each step, ``dt`` apart.
 
         Returns
         -------
@@ -286,14 +286,14 @@ class Plant:
         """
         controls = np.asarray(controls, dtype=float)
         if self.method == "rk":
-            return self._rk_steps(x, controls, payload, ratio, shift_factor, t_start)
+            return self._rk_steps(x, controls, payload, ratio, shift_factor, times)
         m = len(controls)
         states, i = np.zeros((m, 3)), 0
         while i < m:  # one call per run of steps with unchanged inputs: the solvers restart at input changes
             j = i + 1
             while j < m and controls[j, 0] == controls[i, 0] and controls[j, 1] == controls[i, 1]:
                 j += 1
-            p = [controls[i, 0], controls[i, 1], payload, ratio, shift_factor, t_start + i * self.dt]
+            p = [controls[i, 0], controls[i, 1], payload, ratio, shift_factor, times[i]]
             x0 = x if i == 0 else states[i - 1]
             if self.method == "cvodes":
                 j = i + _power_of_two_at_most(j - i)  # a few grid sizes, so few integrators to build
@@ -308,10 +308,9 @@ class Plant:
                 break
         return states[:i]
 
-    def _rk_steps(self, x, controls, payload, ratio, shift_factor, t_start):
+    def _rk_steps(self, x, controls, payload, ratio, shift_factor, times):
         m = len(controls)
         held = np.array([payload, ratio, shift_factor])[:, None] * np.ones(m)
-        times = t_start + np.arange(m) * self.dt
         states, unclamped = self._rk_chunk(m)(x, np.vstack([controls.T, held, times]))
         states = np.array(states).T
         bad = np.nonzero(~np.isfinite(np.array(unclamped).ravel()))[0]
@@ -454,7 +453,7 @@ def simulate(
         m = _power_of_two_at_most(inputs.valid_steps(k, min(chunk, n - k)))
         gear, ratio, factor = gearbox.gear, gearbox.ratio, gearbox.shift_factor
         try:
-            states = plant.steps(x, inputs.values[k : k + m], payload, ratio, factor, k * dt)
+            states = plant.steps(x, inputs.values[k : k + m], payload, ratio, factor, np.arange(k, k + m) * dt)
         except RuntimeError as exc:
             if m > 1:
                 chunk = m // 2  # find the failing step by bisection

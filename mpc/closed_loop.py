@@ -283,17 +283,31 @@ class ClosedLoop:
             raise ValueError(
                 f"ClosedLoop.advance: steps = {steps}: at most {self.substeps - self._substep} left in this sample"
             )
-        command, case, gearbox = self._command, self.case, self.gearbox
+        command, case, gearbox, dt = self._command, self.case, self.gearbox, self.plant_dt
         t = (self.k0 + self.k - 1) * self.sample_time
-        x = self.x
-        for j in range(self._substep, self._substep + steps):
-            tj = t + j * self.plant_dt
-            gearbox.update(x[1], command.throttle, self.plant_dt)
-            x = self.plant.step(
-                x, command.throttle, command.brake, case.payload, gearbox.ratio, gearbox.shift_factor, tj
-            )
-            x[1] = max(x[1], 0.0)
-            x[2] = min(max(x[2], 0.0), 1.0)
+        x, j, end, chunk = self.x, self._substep, self._substep + steps, steps
+        controls = np.tile([command.throttle, command.brake], (steps, 1))
+        if steps:
+            gearbox.update(x[1], command.throttle, dt)
+        while j < end:
+            # one integrator call for the steps left with the gear held; the gearbox is updated
+            # between the steps as it would be step by step, and a change starts a new call
+            gear, factor, m = gearbox.gear, gearbox.shift_factor, min(chunk, end - j)
+            try:
+                times = t + np.arange(j, j + m) * dt
+                states = self.plant.steps(x, controls[:m], case.payload, gearbox.ratio, factor, times)
+            except RuntimeError:
+                if m == 1:
+                    raise
+                chunk = m // 2  # find the failing step by bisection
+                continue
+            for state in states:
+                x, j = state, j + 1
+                if j == end:
+                    break
+                gearbox.update(x[1], command.throttle, dt)
+                if gearbox.gear != gear or gearbox.shift_factor != factor:
+                    break
         self._substep += steps
         self.x = x
         if self._substep == self.substeps and not np.all(np.isfinite(x)):

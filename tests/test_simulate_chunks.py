@@ -134,10 +134,10 @@ def test_integration_failure_is_located_at_its_step(car, monkeypatch):
     good = simulate(car, 6.0, throttle=1.0, load0=0.0)
     steps = Plant.steps
 
-    def failing_at_3s(self, x, controls, payload, ratio, shift_factor, t_start):
-        if t_start <= 3.0 + 1e-9 < t_start + len(controls) * self.dt:
+    def failing_at_3s(self, x, controls, payload, ratio, shift_factor, times):
+        if times[0] <= 3.0 + 1e-9 < times[-1] + self.dt:
             raise RuntimeError("integrator failed")
-        return steps(self, x, controls, payload, ratio, shift_factor, t_start)
+        return steps(self, x, controls, payload, ratio, shift_factor, times)
 
     monkeypatch.setattr(Plant, "steps", failing_at_3s)
     run = simulate(car, 6.0, throttle=1.0, load0=0.0)
@@ -153,7 +153,7 @@ def test_steps_clamp_after_every_step(car, method):
     plant = Plant(car, DT, method, tolerance=1e-12)
     x0 = np.array([0.0, 10.0, -0.2])
     controls = np.tile([0.5, 0.0], (8, 1))
-    states = plant.steps(x0, controls, 0.0, 3.0, 1.0, 0.0)
+    states = plant.steps(x0, controls, 0.0, 3.0, 1.0, np.arange(8) * DT)
     x, expected = x0, []
     for j, (throttle, brake) in enumerate(controls):
         x = plant.step(x, throttle, brake, 0.0, 3.0, 1.0, j * DT)
