@@ -148,10 +148,10 @@ def _as_function(value, name: str) -> Callable[[float], float]:
 class _Inputs:
     """Throttle and brake of every step, each evaluated once, in order, and checked."""
 
-    def __init__(self, throttle_fn, brake_fn, dt: float, n: int):
+    def __init__(self, throttle_fn, brake_fn, dt: float):
         self.throttle_fn, self.brake_fn, self.dt = throttle_fn, brake_fn, dt
-        self.values = np.zeros((n + 1, 2))
         self.throttles: list[float] = []
+        self.brakes: list[float] = []
         self.error: str | None = None
 
     def throttle(self, k: int) -> float:
@@ -168,14 +168,17 @@ class _Inputs:
             return len(self.throttles) - k
         return m
 
+    def controls(self, k: int, m: int) -> np.ndarray:
+        """``(m, 2)`` throttle and brake of the (evaluated) steps ``k`` to ``k + m - 1``."""
+        return np.array([self.throttles[k : k + m], self.brakes[k : k + m]]).T
+
     def _evaluate_next(self) -> None:
         if self.error is None:
-            k = len(self.throttles)
-            t = k * self.dt
+            t = len(self.throttles) * self.dt
             u = (float(self.throttle_fn(t)), float(self.brake_fn(t)))
             if 0.0 <= u[0] <= 1.0 and 0.0 <= u[1] <= 1.0:
-                self.values[k] = u
                 self.throttles.append(u[0])
+                self.brakes.append(u[1])
                 return
             self.error = f"simulate: at t = {t:.3f} s throttle = {u[0]!r}, brake = {u[1]!r}: both must lie in [0, 1]"
         raise ValueError(self.error)
@@ -436,7 +439,7 @@ def simulate(
             p, gear0 if gear0 is not None else schedule_gear(p, speed0, u0), full_load=model.full_load_torque
         )
     n = int(math.ceil(duration / dt - 1e-9))
-    inputs = _Inputs(throttle_fn, brake_fn, dt, n)
+    inputs = _Inputs(throttle_fn, brake_fn, dt)
     xs = np.zeros((n + 1, 3))
     gears = np.zeros(n + 1, dtype=int)
     ratios = np.zeros(n + 1)
@@ -453,7 +456,7 @@ def simulate(
         m = _power_of_two_at_most(inputs.valid_steps(k, min(chunk, n - k)))
         gear, ratio, factor = gearbox.gear, gearbox.ratio, gearbox.shift_factor
         try:
-            states = plant.steps(x, inputs.values[k : k + m], payload, ratio, factor, np.arange(k, k + m) * dt)
+            states = plant.steps(x, inputs.controls(k, m), payload, ratio, factor, np.arange(k, k + m) * dt)
         except RuntimeError as exc:
             if m > 1:
                 chunk = m // 2  # find the failing step by bisection
@@ -485,7 +488,7 @@ def simulate(
             chunk = min(2 * chunk, LONGEST_CHUNK)
         k = j
     sl = slice(0, last + 1)
-    xs, us, gears, ratios, factors = xs[sl], inputs.values[sl], gears[sl], ratios[sl], factors[sl]
+    xs, us, gears, ratios, factors = xs[sl], inputs.controls(0, last + 1), gears[sl], ratios[sl], factors[sl]
     t = np.arange(last + 1) * dt
     grades = plant.grade(xs[:, 0])
     winds = plant.wind(t)
