@@ -12,15 +12,16 @@ to ``[0, 1]``. Three integrators share that grid:
   independent reference in tests and benchmarks.
 
 :func:`simulate` integrates the steps in chunks (:meth:`Plant.steps`): one integrator call
-covers many steps with the gear held: for ``rk`` a CasADi ``mapaccum`` of the clamped
-one-step integrator; the adaptive methods restart where the inputs change, with one call per
-run of steps with unchanged inputs (``cvodes``: an integrator with the step grid as output
-grid; ``scipy``: ``solve_ivp`` with ``t_eval`` on the step grid). The gearbox is then replayed over the chunk's states
-step by step; at the first step where it changes gear or shift factor (or the stop
-condition is met, or a state is not finite) the states after it are dropped and the next
-chunk starts there. The result is that of one integrator call per step: the same gears, and
-for ``rk`` the same states to rounding; ``cvodes`` and ``scipy`` do not restart at every
-step, so they agree with a per-step run to their tolerance.
+covers many steps with the gear held. For ``rk`` that is a CasADi ``mapaccum`` of the
+clamped one-step integrator; the adaptive methods restart where the inputs change, with one
+call per run of steps with unchanged inputs (``cvodes``: an integrator with the step grid
+as output grid; ``scipy``: ``solve_ivp`` with ``t_eval`` on the step grid). The gearbox is
+then replayed over the chunk's states step by step; at the first step where it changes gear
+or shift factor (or the stop condition is met, or a state is not finite) the states after
+it are dropped and the next chunk starts there. The result is that of one integrator call
+per step: the same gears, and for ``rk`` the same states to rounding; ``cvodes`` and
+``scipy`` do not restart at every step, so they agree with a per-step run to their
+tolerance.
 """
 
 from __future__ import annotations
@@ -280,7 +281,8 @@ class Plant:
             ``mapaccum`` call) returns all of them. ``"cvodes"`` and ``"scipy"`` take one call
             per run of steps with unchanged inputs (``cvodes`` also splits runs into powers of
             two), integrating across the steps of a run, and stop after the first step at
-            which a clamp acts. A non-finite state ends the array, unclamped.
+            which a clamp acts. A step whose state is not finite ends the array, with a
+            non-finite last row.
 
         Raises
         ------

@@ -274,7 +274,10 @@ class ClosedLoop:
     def advance(self, steps: int | None = None) -> np.ndarray:
         """Integrate the plant ``steps`` plant steps (default: the rest of the sample) under the held command.
 
-        Returns the new state :attr:`x`; on a non-finite state the run is marked failed.
+        The steps are integrated in one :meth:`models.simulate.Plant.steps` call with the gear
+        held, and again from the first step where the gearbox (updated between the steps, as
+        step by step) changes gear or shift factor. Returns the new state :attr:`x`; on a
+        non-finite state the run is marked failed.
         """
         if self._command is None or self.done:
             raise RuntimeError("ClosedLoop.advance: take a sample first (and not after the last one)")
