@@ -4,7 +4,11 @@ Each vehicle is the production car with the smooth-gear model
 (:attr:`models.dynamics.VehicleModel.ode_smooth`) integrated by a fixed-step RK4 written in
 CasADi; a run of ``duration`` seconds is one ``mapaccum`` over the steps, compiled to C
 (CasADi's ``jit`` with the ``shell`` compiler, where a C compiler is found) and mapped over
-the vehicles with ``thread`` parallelisation. Vehicles differ in payload, grade and constant
+the vehicles with ``thread`` parallelisation. The step is the same arithmetic as four
+calls of ``ode_smooth``, arranged once: common subexpressions of the four stages are
+computed once (``casadi.cse``) and what depends only on the inputs and disturbances, which
+are held over a run (grade forces, shift speeds of the throttle, the brake force), is
+computed once per run (``casadi.extract_parametric``). Vehicles differ in payload, grade and constant
 throttle. Throughput is vehicle-seconds simulated per wall second, and per core used.
 
 The batch is checked against single-vehicle runs of a few of its vehicles: the same RK4 map
@@ -22,8 +26,14 @@ import numpy as np
 from benchmarks.timing import timing_stats
 from models.dynamics import VehicleModel
 
-JIT_OPTIONS = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O3"]}, "jit_cleanup": True}
-"""CasADi options that compile a function to C with the system compiler."""
+JIT_FLAGS = ["-O3", "-march=native", "-fno-semantic-interposition", "-fno-math-errno"]
+"""C compiler flags of the jit. The shared object is built with ``-fPIC``, where gcc would
+otherwise call CasADi's small helpers (``casadi_sq``, ``casadi_fabs``) through the PLT instead of
+inlining them; ``-fno-math-errno`` inlines ``sqrt``; ``-march=native`` allows FMA contraction
+(results change at rounding level only)."""
+JIT_OPTIONS = {"jit": True, "compiler": "shell", "jit_options": {"flags": JIT_FLAGS, "linker_flags": ["-lm"]},
+               "jit_cleanup": True}
+"""CasADi options that compile a function to C with the system compiler (``-lm``: the current libm symbols)."""
 CHECKED_VEHICLES = 3
 """How many vehicles of the batch are re-simulated alone."""
 
@@ -36,7 +46,21 @@ def rk4_step(model: VehicleModel, dt: float) -> ca.Function:
     k2 = f(x + dt / 2 * k1, u, d)
     k3 = f(x + dt / 2 * k2, u, d)
     k4 = f(x + dt * k3, u, d)
-    return ca.Function("rk4_step", [x, u, d], [x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)], ["x", "u", "d"], ["xf"])
+    xf = ca.cse(x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4))  # the stages share what depends on (u, d)
+    return ca.Function("rk4_step", [x, u, d], [xf], ["x", "u", "d"], ["xf"])
+
+
+def held_input_split(step: ca.Function) -> tuple[ca.Function, ca.Function]:
+    """Split a step ``(x, u, d) -> xf`` into what depends on ``(u, d)`` only and the rest.
+
+    Returns ``constants: (u, d) -> c`` and ``step: (x, u, d, c) -> xf``; ``step(x, u, d,
+    constants(u, d))`` is the same arithmetic as the original step.
+    """
+    x, u, d = step.sx_in()
+    xf, symbols, definitions = ca.extract_parametric(step(x, u, d), ca.vertcat(u, d))
+    c = ca.vertcat(*symbols)
+    constants = ca.Function("held_constants", [u, d], [ca.vertcat(*definitions)], ["u", "d"], ["c"])
+    return constants, ca.Function("rk4_step_held", [x, u, d, c], [xf], ["x", "u", "d", "c"], ["xf"])
 
 
 def vehicle_run(model: VehicleModel, dt: float, steps: int, compile_c: bool) -> tuple[ca.Function, str]:
@@ -44,14 +68,17 @@ def vehicle_run(model: VehicleModel, dt: float, steps: int, compile_c: bool) -> 
 
     Returns the function and how it is evaluated (``"jit C"`` or ``"CasADi virtual machine"``).
     """
-    run = rk4_step(model, dt).mapaccum("vehicle_run", steps)
-    # inputs and disturbances held over the run: 2 x 1 and 3 x 1 per vehicle, as Function.map splits them
+    constants, step = held_input_split(rk4_step(model, dt))
+    run = step.mapaccum("vehicle_run", steps)
+    # inputs, disturbances and their constants held over the run: one column per vehicle,
+    # as Function.map splits them, repeated over the steps by mapaccum
     x, u, d = ca.MX.sym("x", 3), ca.MX.sym("u", 2), ca.MX.sym("d", 3)
-    held = ca.Function("vehicle_run", [x, u, d], [run(x, u, d)], ["x0", "u", "d"], ["states"])
+    states = run(x, u, d, constants(u, d))
+    held = ca.Function("vehicle_run", [x, u, d], [states], ["x0", "u", "d"], ["states"])
     if not compile_c:
         return held, "CasADi virtual machine"
     try:
-        compiled = ca.Function("vehicle_run_c", [x, u, d], [run(x, u, d)], ["x0", "u", "d"], ["states"], JIT_OPTIONS)
+        compiled = ca.Function("vehicle_run_c", [x, u, d], [states], ["x0", "u", "d"], ["states"], JIT_OPTIONS)
         compiled(np.zeros(3), [0.5, 0.0], [0.0, 0.0, 0.0])
     except RuntimeError as exc:  # no working C compiler: measure the virtual machine instead
         return held, f"CasADi virtual machine (jit failed: {str(exc).splitlines()[0][:80]})"

@@ -74,14 +74,30 @@ TC_FIT_DEVIATION = 0.01
 """Largest deviation of the smoothed torque-converter curve from its table [-]."""
 
 
+def positive_part(z):
+    """``max(z, 0)``, exactly, as ``(z + |z|) / 2``: inline arithmetic where ``fmax`` is a library call."""
+    return 0.5 * (z + ca.fabs(z))
+
+
 def softplus(z):
     """``log(1 + exp(z))``, written so that it neither overflows nor loses precision."""
-    return ca.fmax(z, 0.0) + ca.log1p(ca.exp(-ca.fabs(z)))
+    return positive_part(z) + ca.log1p(ca.exp(-ca.fabs(z)))
 
 
-def smooth_max(a, b, width):
-    """C∞ maximum: exceeds ``max(a, b)`` by at most ``width · ln 2``, exponentially less away from ``a = b``."""
-    return b + width * softplus((a - b) / width)
+def softplus_and_step(z):
+    """``softplus(z)`` and ``smooth_step(z)`` from one exponential (they share ``exp(-|z|)``)."""
+    tail = ca.exp(-ca.fabs(z))
+    return positive_part(z) + ca.log1p(tail), ca.if_else(z >= 0, 1.0, tail) / (1.0 + tail)
+
+
+def smooth_max_and_step(a, b, width):
+    """C∞ maximum of ``a`` and ``b`` and its slope in ``a``, from one exponential.
+
+    The maximum exceeds ``max(a, b)`` by at most ``width · ln 2``, exponentially less away
+    from ``a = b``; the slope is ``smooth_step((a - b) / width)``.
+    """
+    excess, step = softplus_and_step((a - b) / width)
+    return b + width * excess, step
 
 
 def smooth_min(a, b, width):
@@ -90,8 +106,8 @@ def smooth_min(a, b, width):
 
 
 def smooth_step(z):
-    """Logistic step ``1 / (1 + exp(-z))``: the derivative of ``softplus``."""
-    return 0.5 * (1.0 + ca.tanh(0.5 * z))
+    """Logistic step ``1 / (1 + exp(-z)) = (1 + tanh(z / 2)) / 2``: the derivative of ``softplus``."""
+    return 1.0 / (1.0 + ca.exp(-z))
 
 
 @dataclass(frozen=True)
@@ -162,11 +178,10 @@ def _forces(p: VehicleParams, torque: SmoothCurve, converter: SmoothCurve | None
     # the start gear reaches the launch speed it is closed (clutch engaged, converter locked
     # up), and a lugging engine in a high gear is floored at idle only.
     lock_speed = lau.launch_speed * r / (dl.gear_ratios[lau.start_gear - 1] * dl.final_drive)
-    launching = 1.0 - smooth_step((v - 1.2 * lock_speed) / (0.05 * lock_speed))
+    launching = smooth_step((1.2 * lock_speed - v) / (0.05 * lock_speed))
     launch_speed = eng.idle_speed + launching * throttle * (lau.launch_speed - eng.idle_speed)
     slip_width = 0.05 * eng.idle_speed
-    engine_speed = smooth_max(input_speed, launch_speed, slip_width)
-    coupled = smooth_step((input_speed - launch_speed) / slip_width)
+    engine_speed, coupled = smooth_max_and_step(input_speed, launch_speed, slip_width)
 
     full_load = ca.if_else(engine_speed < eng.cutoff_speed, torque.symbolic(engine_speed), 0.0)
     friction = eng.friction_torque_idle + (eng.friction_torque_cutoff - eng.friction_torque_idle) * (
@@ -183,7 +198,7 @@ def _forces(p: VehicleParams, torque: SmoothCurve, converter: SmoothCurve | None
     normal = mass * GRAVITY * ca.cos(grade)
     air_speed = v + headwind
     aero = 0.5 * AIR_DENSITY * body.drag_coefficient * body.frontal_area * air_speed * ca.sqrt(air_speed**2 + 1e-4)
-    fade = ca.tanh(v / STANDSTILL_SPEED)
+    fade = 2.0 * smooth_step(2.0 * v / STANDSTILL_SPEED) - 1.0  # tanh(v / v₀)
     rolling = body.rolling_coefficient * normal * fade
     grade_force = mass * GRAVITY * ca.sin(grade)
     transfer = {"all": 0.0, "rear": body.cg_height / body.wheelbase, "front": -body.cg_height / body.wheelbase}[

@@ -101,7 +101,8 @@ def smooth_gear(params: VehicleParams, speed, throttle, engaged_gear=None, min_w
         else:
             centre = ca.if_else(engaged_gear <= k, v_up, v_down)
         width = ca.fmax((v_up - v_down) / BAND_SHARPNESS, min_width * 0.5 * (v_up + v_down))
-        step = 0.5 * (1.0 + ca.tanh((speed - centre) / width))
+        # 0.5 (1 + tanh((speed - centre) / width)) as a logistic: one exp, cheaper than tanh
+        step = 1.0 / (1.0 + ca.exp((centre - speed) * (2.0 / width)))
         ratio = ratio + (ratios[k] - ratios[k - 1]) * step
         gear = gear + step
     return ratio, gear
