@@ -75,7 +75,11 @@ TC_FIT_DEVIATION = 0.01
 
 
 def positive_part(z):
-    """``max(z, 0)``, exactly, as ``(z + |z|) / 2``: inline arithmetic where ``fmax`` is a library call."""
+    """``max(z, 0)``, exactly, as ``(z + |z|) / 2``: inline arithmetic where ``fmax`` is a library call.
+
+    (Divisions by constants in this module are multiplications by their reciprocals, for
+    the same reason: a division costs several multiplications.)
+    """
     return 0.5 * (z + ca.fabs(z))
 
 
@@ -96,13 +100,13 @@ def smooth_max_and_step(a, b, width):
     The maximum exceeds ``max(a, b)`` by at most ``width · ln 2``, exponentially less away
     from ``a = b``; the slope is ``smooth_step((a - b) / width)``.
     """
-    excess, step = softplus_and_step((a - b) / width)
+    excess, step = softplus_and_step((a - b) * (1.0 / width))
     return b + width * excess, step
 
 
 def smooth_min(a, b, width):
     """C∞ minimum: below ``min(a, b)`` by at most ``width · ln 2``, exponentially less away from ``a = b``."""
-    return a - width * softplus((a - b) / width)
+    return a - width * softplus((a - b) * (1.0 / width))
 
 
 def smooth_step(z):
@@ -173,27 +177,26 @@ def _forces(p: VehicleParams, torque: SmoothCurve, converter: SmoothCurve | None
     r = tyres.radius
     overall = ratio * dl.final_drive
 
-    input_speed = v * overall / r
+    input_speed = v * overall * (1.0 / r)
     # The launch device slips only while the vehicle starts: above the road speed at which
     # the start gear reaches the launch speed it is closed (clutch engaged, converter locked
     # up), and a lugging engine in a high gear is floored at idle only.
     lock_speed = lau.launch_speed * r / (dl.gear_ratios[lau.start_gear - 1] * dl.final_drive)
-    launching = smooth_step((1.2 * lock_speed - v) / (0.05 * lock_speed))
+    launching = smooth_step((1.2 * lock_speed - v) * (1.0 / (0.05 * lock_speed)))
     launch_speed = eng.idle_speed + launching * throttle * (lau.launch_speed - eng.idle_speed)
     slip_width = 0.05 * eng.idle_speed
     engine_speed, coupled = smooth_max_and_step(input_speed, launch_speed, slip_width)
 
     full_load = ca.if_else(engine_speed < eng.cutoff_speed, torque.symbolic(engine_speed), 0.0)
-    friction = eng.friction_torque_idle + (eng.friction_torque_cutoff - eng.friction_torque_idle) * (
-        engine_speed - eng.idle_speed
-    ) / (eng.cutoff_speed - eng.idle_speed)
+    friction_slope = (eng.friction_torque_cutoff - eng.friction_torque_idle) / (eng.cutoff_speed - eng.idle_speed)
+    friction = eng.friction_torque_idle + friction_slope * (engine_speed - eng.idle_speed)
     engine_torque = load * full_load - (1.0 - load) * coupled * friction
     if converter is not None:
         # The lock-up clutch closes once the converter stops slipping: ratio 1 when coupled.
         torque_ratio = coupled + (1.0 - coupled) * converter.symbolic(input_speed / engine_speed)
     else:
         torque_ratio = 1.0
-    drive_force = shift_factor * dl.efficiency * overall * torque_ratio * engine_torque / r
+    drive_force = shift_factor * (dl.efficiency / r) * overall * torque_ratio * engine_torque
 
     normal = mass * GRAVITY * ca.cos(grade)
     air_speed = v + headwind
@@ -207,7 +210,7 @@ def _forces(p: VehicleParams, torque: SmoothCurve, converter: SmoothCurve | None
     mu = tyres.friction_coefficient
     # Driven-axle load with the load transfer of the acceleration that the limit itself gives.
     static_driven = tyres.driven_load_fraction * normal
-    limit = ca.fmax(mu * (static_driven - transfer * (aero + rolling + grade_force)) / (1.0 - mu * transfer), 0.0)
+    limit = positive_part(mu * (static_driven - transfer * (aero + rolling + grade_force)) / (1.0 - mu * transfer))
     force_width = 0.01 * mu * body.mass * GRAVITY
     traction = smooth_min(drive_force, limit, force_width)
     brake_force = smooth_min(brake * p.brakes.max_force, mu * normal, force_width) * fade
@@ -216,7 +219,7 @@ def _forces(p: VehicleParams, torque: SmoothCurve, converter: SmoothCurve | None
     net = traction - aero - rolling - grade_force - brake_force
     accel = net / effective_mass
     accel = ca.if_else(ca.logic_and(v <= 0, accel < 0), 0.0, accel)
-    load_rate = (shift_factor * throttle - load) / eng.torque_time_constant
+    load_rate = (shift_factor * throttle - load) * (1.0 / eng.torque_time_constant)
     xdot = ca.vertcat(v, accel, load_rate)
 
     fuel_power = load * (full_load + friction) * engine_speed / p.fuel.indicated_efficiency

@@ -53,7 +53,7 @@ class SmoothCurve:
     def symbolic(self, x: ca.SX) -> ca.SX:
         """CasADi expression of the curve at ``x`` (clamped to the data range)."""
         b, c = self.breakpoints, self.coefficients
-        xc = ca.fmin(ca.fmax(x, b[0]), b[-1])
+        xc = ca.if_else(x < b[0], b[0], ca.if_else(x > b[-1], b[-1], x))  # inline, where fmin/fmax are calls
         value = _piece(c[:, -1], xc - b[-2])
         for i in range(c.shape[1] - 2, -1, -1):
             value = ca.if_else(xc < b[i + 1], _piece(c[:, i], xc - b[i]), value)
