@@ -62,6 +62,23 @@ def test_batch_matches_single_vehicle_simulation(car):
     assert report["vehicle_s_per_wall_s"] > 0
 
 
+def test_batch_step_with_held_constants_is_four_ode_evaluations(car):
+    # the batch's step (shared stages, constants of the held inputs computed once) against
+    # RK4 written out from four evaluations of the model's ODE
+    constants, step = batch.held_input_split(batch.rk4_step(car, 0.1))
+    rng = np.random.default_rng(2)
+    for _ in range(20):
+        x = np.array([0.0, rng.uniform(0.0, 60.0), rng.uniform(0.0, 1.0)])
+        u, d = np.array([rng.uniform(0.0, 1.0), 0.0]), np.array([rng.uniform(-0.05, 0.05), 0.0, rng.uniform(0, 500)])
+        k1 = np.array(car.ode_smooth(x, u, d)).ravel()
+        k2 = np.array(car.ode_smooth(x + 0.05 * k1, u, d)).ravel()
+        k3 = np.array(car.ode_smooth(x + 0.05 * k2, u, d)).ravel()
+        k4 = np.array(car.ode_smooth(x + 0.1 * k3, u, d)).ravel()
+        expected = x + 0.1 / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        actual = np.array(step(x, u, d, constants(u, d))).ravel()
+        assert np.allclose(actual, expected, rtol=1e-13, atol=1e-13)
+
+
 def test_harness_writes_json_and_markdown(tmp_path):
     report = run_all(SMOKE, variants=["speedmpc_ipopt", "speedmpc_sqp"])
     paths = write_report(report, tmp_path)
