@@ -47,6 +47,7 @@ from models.constants import AIR_DENSITY, GRAVITY
 from models.gears import smooth_gear
 from models.params import VehicleParams
 from models.smooth_curve import SmoothCurve, fit_smooth_curve
+from models.smoothing import positive_part, smooth_max_and_step, smooth_min, smooth_step
 
 STATE_NAMES = ("s", "v", "load")
 INPUT_NAMES = ("throttle", "brake")
@@ -72,46 +73,6 @@ PREDICTION_SHIFT_WIDTH = 0.03
 """Smallest width of a gear step in ``ode_predict``, as a share of its road speed."""
 TC_FIT_DEVIATION = 0.01
 """Largest deviation of the smoothed torque-converter curve from its table [-]."""
-
-
-def positive_part(z):
-    """``max(z, 0)``, exactly, as ``(z + |z|) / 2``: inline arithmetic where ``fmax`` is a library call.
-
-    (Divisions by constants in this module are multiplications by their reciprocals, for
-    the same reason: a division costs several multiplications.)
-    """
-    return 0.5 * (z + ca.fabs(z))
-
-
-def softplus(z):
-    """``log(1 + exp(z))``, written so that it neither overflows nor loses precision."""
-    return positive_part(z) + ca.log1p(ca.exp(-ca.fabs(z)))
-
-
-def softplus_and_step(z):
-    """``softplus(z)`` and ``smooth_step(z)`` from one exponential (they share ``exp(-|z|)``)."""
-    tail = ca.exp(-ca.fabs(z))
-    return positive_part(z) + ca.log1p(tail), ca.if_else(z >= 0, 1.0, tail) / (1.0 + tail)
-
-
-def smooth_max_and_step(a, b, width):
-    """C∞ maximum of ``a`` and ``b`` and its slope in ``a``, from one exponential.
-
-    The maximum exceeds ``max(a, b)`` by at most ``width · ln 2``, exponentially less away
-    from ``a = b``; the slope is ``smooth_step((a - b) / width)``.
-    """
-    excess, step = softplus_and_step((a - b) * (1.0 / width))
-    return b + width * excess, step
-
-
-def smooth_min(a, b, width):
-    """C∞ minimum: below ``min(a, b)`` by at most ``width · ln 2``, exponentially less away from ``a = b``."""
-    return a - width * softplus((a - b) * (1.0 / width))
-
-
-def smooth_step(z):
-    """Logistic step ``1 / (1 + exp(-z)) = (1 + tanh(z / 2)) / 2``: the derivative of ``softplus``."""
-    return 1.0 / (1.0 + ca.exp(-z))
 
 
 @dataclass(frozen=True)

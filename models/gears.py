@@ -26,6 +26,7 @@ import casadi as ca
 import numpy as np
 
 from models.params import VehicleParams
+from models.smoothing import smooth_step
 
 UPSHIFT_RESERVE = 1.3
 """Power reserve the next gear must offer before the gearbox upshifts (anti-hunting)."""
@@ -101,8 +102,7 @@ def smooth_gear(params: VehicleParams, speed, throttle, engaged_gear=None, min_w
         else:
             centre = ca.if_else(engaged_gear <= k, v_up, v_down)
         width = ca.fmax((v_up - v_down) / BAND_SHARPNESS, min_width * 0.5 * (v_up + v_down))
-        # 0.5 (1 + tanh((speed - centre) / width)) as a logistic: one exp, cheaper than tanh
-        step = 1.0 / (1.0 + ca.exp((centre - speed) * (2.0 / width)))
+        step = smooth_step((speed - centre) * (2.0 / width))  # (1 + tanh((speed - centre) / width)) / 2
         ratio = ratio + (ratios[k] - ratios[k - 1]) * step
         gear = gear + step
     return ratio, gear

@@ -12,10 +12,12 @@ import casadi as ca
 import numpy as np
 import pytest
 from scipy.interpolate import PPoly
+from scipy.special import expit
 
 from models.constants import AIR_DENSITY, GRAVITY
 from models.dynamics import OUTPUT_NAMES, PREDICTION_SHIFT_WIDTH, STANDSTILL_SPEED
 from models.gears import BAND_SHARPNESS, band_speeds
+from models.smoothing import smooth_max_and_step, smooth_step, softplus, softplus_and_step
 
 VEHICLES = ["car", "thesis_car", "truck"]
 CURVE_TOLERANCE = 1e-14
@@ -204,3 +206,15 @@ def test_prediction_model_equals_reference(name, request):
     values = model.outputs_predict.map(n)(x, u, d, schedule, engaged)
     _assert_close(np.array(values[0]).ravel(), gear, "outputs_predict gear")
     _check_outputs(values, reference, "outputs_predict")
+
+
+def test_smooth_functions_and_their_derivatives_stay_finite_for_extreme_arguments():
+    z = ca.SX.sym("z")
+    values = ca.vertcat(smooth_step(z), softplus(z), *softplus_and_step(z), *smooth_max_and_step(z, 1.0, 0.5))
+    f = ca.Function("f", [z], [values, ca.jacobian(values, z)])
+    points = np.array([-1e300, -1e4, -800.0, -40.0, -1e-3, 0.0, 1e-3, 40.0, 800.0, 1e4])
+    value, slope = (np.array(v) for v in f.map(points.size)(points))
+    assert np.all(np.isfinite(slope))
+    assert np.all(np.isfinite(value[:, 1:]))  # softplus of -1e300 is 0, of 1e4 is 1e4
+    np.testing.assert_allclose(value[0], expit(points), rtol=1e-15, atol=1e-300)  # (1 + tanh) / 2 cancels
+    np.testing.assert_allclose(value[1], _softplus(points), rtol=1e-15, atol=1e-300)
