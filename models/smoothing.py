@@ -9,6 +9,9 @@ from __future__ import annotations
 
 import casadi as ca
 
+STEP_FLOOR = -700.0
+"""Argument below which :func:`smooth_step` is held (its value there is below 1e-304)."""
+
 
 def positive_part(z):
     """``max(z, 0)``, exactly, as ``(z + |z|) / 2``: inline arithmetic where ``fmax`` is a library call."""
@@ -18,10 +21,10 @@ def positive_part(z):
 def smooth_step(z):
     """Logistic step ``1 / (1 + exp(-z)) = (1 + tanh(z / 2)) / 2``: the derivative of :func:`softplus`.
 
-    Evaluated from ``exp(-|z|)``, so that neither the value nor the derivative overflows.
+    The argument is limited at :data:`STEP_FLOOR`, where the step is below 1e-304, so that
+    ``exp(-z)`` and with it the derivative ``exp(-z) / (1 + exp(-z))²`` never overflow.
     """
-    tail = ca.exp(-ca.fabs(z))
-    return ca.if_else(z >= 0, 1.0, tail) / (1.0 + tail)
+    return 1.0 / (1.0 + ca.exp(-ca.if_else(z < STEP_FLOOR, STEP_FLOOR, z)))
 
 
 def softplus(z):
