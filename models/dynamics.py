@@ -47,6 +47,7 @@ from models.constants import AIR_DENSITY, GRAVITY
 from models.gears import smooth_gear
 from models.params import VehicleParams
 from models.smooth_curve import SmoothCurve, fit_smooth_curve
+from models.smoothing import positive_part, smooth_max_and_step, smooth_min, smooth_step
 
 STATE_NAMES = ("s", "v", "load")
 INPUT_NAMES = ("throttle", "brake")
@@ -72,26 +73,6 @@ PREDICTION_SHIFT_WIDTH = 0.03
 """Smallest width of a gear step in ``ode_predict``, as a share of its road speed."""
 TC_FIT_DEVIATION = 0.01
 """Largest deviation of the smoothed torque-converter curve from its table [-]."""
-
-
-def softplus(z):
-    """``log(1 + exp(z))``, written so that it neither overflows nor loses precision."""
-    return ca.fmax(z, 0.0) + ca.log1p(ca.exp(-ca.fabs(z)))
-
-
-def smooth_max(a, b, width):
-    """C∞ maximum: exceeds ``max(a, b)`` by at most ``width · ln 2``, exponentially less away from ``a = b``."""
-    return b + width * softplus((a - b) / width)
-
-
-def smooth_min(a, b, width):
-    """C∞ minimum: below ``min(a, b)`` by at most ``width · ln 2``, exponentially less away from ``a = b``."""
-    return a - width * softplus((a - b) / width)
-
-
-def smooth_step(z):
-    """Logistic step ``1 / (1 + exp(-z))``: the derivative of ``softplus``."""
-    return 0.5 * (1.0 + ca.tanh(0.5 * z))
 
 
 @dataclass(frozen=True)
@@ -157,33 +138,31 @@ def _forces(p: VehicleParams, torque: SmoothCurve, converter: SmoothCurve | None
     r = tyres.radius
     overall = ratio * dl.final_drive
 
-    input_speed = v * overall / r
+    input_speed = v * overall * (1.0 / r)
     # The launch device slips only while the vehicle starts: above the road speed at which
     # the start gear reaches the launch speed it is closed (clutch engaged, converter locked
     # up), and a lugging engine in a high gear is floored at idle only.
     lock_speed = lau.launch_speed * r / (dl.gear_ratios[lau.start_gear - 1] * dl.final_drive)
-    launching = 1.0 - smooth_step((v - 1.2 * lock_speed) / (0.05 * lock_speed))
+    launching = smooth_step((1.2 * lock_speed - v) * (1.0 / (0.05 * lock_speed)))
     launch_speed = eng.idle_speed + launching * throttle * (lau.launch_speed - eng.idle_speed)
     slip_width = 0.05 * eng.idle_speed
-    engine_speed = smooth_max(input_speed, launch_speed, slip_width)
-    coupled = smooth_step((input_speed - launch_speed) / slip_width)
+    engine_speed, coupled = smooth_max_and_step(input_speed, launch_speed, slip_width)
 
     full_load = ca.if_else(engine_speed < eng.cutoff_speed, torque.symbolic(engine_speed), 0.0)
-    friction = eng.friction_torque_idle + (eng.friction_torque_cutoff - eng.friction_torque_idle) * (
-        engine_speed - eng.idle_speed
-    ) / (eng.cutoff_speed - eng.idle_speed)
+    friction_slope = (eng.friction_torque_cutoff - eng.friction_torque_idle) / (eng.cutoff_speed - eng.idle_speed)
+    friction = eng.friction_torque_idle + friction_slope * (engine_speed - eng.idle_speed)
     engine_torque = load * full_load - (1.0 - load) * coupled * friction
     if converter is not None:
         # The lock-up clutch closes once the converter stops slipping: ratio 1 when coupled.
         torque_ratio = coupled + (1.0 - coupled) * converter.symbolic(input_speed / engine_speed)
     else:
         torque_ratio = 1.0
-    drive_force = shift_factor * dl.efficiency * overall * torque_ratio * engine_torque / r
+    drive_force = shift_factor * (dl.efficiency / r) * overall * torque_ratio * engine_torque
 
     normal = mass * GRAVITY * ca.cos(grade)
     air_speed = v + headwind
     aero = 0.5 * AIR_DENSITY * body.drag_coefficient * body.frontal_area * air_speed * ca.sqrt(air_speed**2 + 1e-4)
-    fade = ca.tanh(v / STANDSTILL_SPEED)
+    fade = 2.0 * smooth_step(2.0 * v / STANDSTILL_SPEED) - 1.0  # tanh(v / v₀)
     rolling = body.rolling_coefficient * normal * fade
     grade_force = mass * GRAVITY * ca.sin(grade)
     transfer = {"all": 0.0, "rear": body.cg_height / body.wheelbase, "front": -body.cg_height / body.wheelbase}[
@@ -192,7 +171,7 @@ def _forces(p: VehicleParams, torque: SmoothCurve, converter: SmoothCurve | None
     mu = tyres.friction_coefficient
     # Driven-axle load with the load transfer of the acceleration that the limit itself gives.
     static_driven = tyres.driven_load_fraction * normal
-    limit = ca.fmax(mu * (static_driven - transfer * (aero + rolling + grade_force)) / (1.0 - mu * transfer), 0.0)
+    limit = positive_part(mu * (static_driven - transfer * (aero + rolling + grade_force)) / (1.0 - mu * transfer))
     force_width = 0.01 * mu * body.mass * GRAVITY
     traction = smooth_min(drive_force, limit, force_width)
     brake_force = smooth_min(brake * p.brakes.max_force, mu * normal, force_width) * fade
@@ -201,7 +180,7 @@ def _forces(p: VehicleParams, torque: SmoothCurve, converter: SmoothCurve | None
     net = traction - aero - rolling - grade_force - brake_force
     accel = net / effective_mass
     accel = ca.if_else(ca.logic_and(v <= 0, accel < 0), 0.0, accel)
-    load_rate = (shift_factor * throttle - load) / eng.torque_time_constant
+    load_rate = (shift_factor * throttle - load) * (1.0 / eng.torque_time_constant)
     xdot = ca.vertcat(v, accel, load_rate)
 
     fuel_power = load * (full_load + friction) * engine_speed / p.fuel.indicated_efficiency
