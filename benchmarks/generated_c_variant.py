@@ -1,10 +1,10 @@
 """The generated C controller as an MPC benchmark variant: exported, built, timed in a C loop.
 
 The problem's MPC (with the variant's solver) is exported with :func:`mpc.export_c.export_controller`,
-built with the export's ``Makefile`` (gcc ``-O2``) and fed the problem's observations by the
-export's ``speedmpc_replay`` program, which times every ``speedmpc_step`` call in C
-(``clock_gettime``) on one workspace, so warm starts carry over as in a controller. Where the
-C step returns no command (no plan left), the step counts as failed and its command as 0.
+built with the export's ``Makefile`` (gcc ``-O2 -fno-math-errno -fno-semantic-interposition``) and
+fed the problem's observations by the export's ``speedmpc_replay`` program, which times every
+``speedmpc_step`` call in C (``clock_gettime``) on one workspace, so warm starts carry over as in a
+controller. Where the C step returns no command (no plan left), the step counts as failed and its command as 0.
 """
 
 from __future__ import annotations
@@ -46,7 +46,8 @@ def run_generated_c(problem, solver: str = "sqp"):
     failed = replay["source"] != ""
     commands = np.column_stack([replay["throttle"], replay["brake"]])
     note = (
-        f"generated C ({solver}, gcc -O2), speedmpc_step timed in a C loop (speedmpc_replay, clock_gettime); "
+        f"generated C ({solver}, gcc -O2 -fno-math-errno -fno-semantic-interposition), speedmpc_step timed "
+        "in a C loop (speedmpc_replay, clock_gettime); "
         "no PI fallback in C: steps without a command count as failed"
     )
     return VariantRun(replay["step_time"], commands, failed, note)

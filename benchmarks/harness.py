@@ -185,7 +185,9 @@ def markdown(report: dict) -> str:
         "",
         "- **speedmpc variants**: the time of `MPCController.step` (reference shaping, parameters, warm start, "
         "solve, status and bound checks). IPOPT: exact Hessian, tol 1e-6, warm start. SQP: Gauss-Newton "
-        "`sqpmethod` + `qrqp`. RTI: 3 capped SQP iterations per sample, never waits for convergence.",
+        "`sqpmethod` + `qrqp`, up to 8 line-search trials per iteration, iterated until the KKT residuals "
+        "meet primal 1e-6 and dual 1e-4 (at most 100 iterations). RTI: the same iterations capped at 3 per "
+        "sample, never waits for convergence.",
         "- **do-mpc**: a `discrete` do-mpc model whose right-hand side is the OCP's own one-step map (the same "
         "CasADi RK4 function), the same parameters per solve (shaped reference, preview, engaged gear, "
         "shift-schedule throttle), the same cost terms and weights and the same bounds. Differences: do-mpc's "
@@ -196,7 +198,8 @@ def markdown(report: dict) -> str:
         "parameters is not).",
         "- **speedmpc_sqp_mx**: the SQP controller on the MX form of the OCP, the form the C export is "
         "generated from. **speedmpc_c**: that controller exported as C (`speedmpc export-c`), built with gcc "
-        "-O2 and fed the same observations by the export's `speedmpc_replay`, which times every "
+        "-O2 -fno-math-errno -fno-semantic-interposition (the export's Makefile) and fed the same observations "
+        "by the export's `speedmpc_replay`, which times every "
         "`speedmpc_step` call in C; its commands are also compared with speedmpc_sqp_mx (`twin` columns). "
         "The C step has no PI fallback: a step that returns no command counts as failed.",
         "- A failed solve is counted per variant. speedmpc then applies its counted fallback; do-mpc applies "

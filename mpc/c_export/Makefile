@@ -1,6 +1,8 @@
 # speedmpc C export: `make` builds libspeedmpc.a, the example and the replay tool; `make shared` libspeedmpc.so.
 CC = gcc
-CFLAGS = -O2 -Wall -Wextra -fPIC
+# -fno-math-errno lets gcc inline sqrt (nothing here reads errno); -fno-semantic-interposition
+# lets it inline calls between the generated functions in the -fPIC objects. Neither changes a result.
+CFLAGS = -O2 -fno-math-errno -fno-semantic-interposition -Wall -Wextra -fPIC
 AR = ar
 LDLIBS = -lm
 
