@@ -9,6 +9,7 @@ and generated C code all evaluate exactly the same curve.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import casadi as ca
 import numpy as np
@@ -41,12 +42,17 @@ class SmoothCurve:
     def __call__(self, x):
         """Evaluate numerically (array in, array out); clamped to the data range."""
         xc = np.clip(np.asarray(x, dtype=float), self.breakpoints[0], self.breakpoints[-1])
-        return PPoly(self.coefficients, self.breakpoints, extrapolate=True)(xc)
+        return self._ppoly(xc)
+
+    @cached_property
+    def _ppoly(self) -> PPoly:
+        """The curve as a scipy ``PPoly``, built once (the gearbox evaluates it at every step)."""
+        return PPoly(self.coefficients, self.breakpoints, extrapolate=True)
 
     def derivative(self, x, order: int = 1):
         """Numerical derivative inside the data range (0 outside)."""
         x = np.asarray(x, dtype=float)
-        d = PPoly(self.coefficients, self.breakpoints, extrapolate=True).derivative(order)(x)
+        d = self._ppoly.derivative(order)(x)
         inside = (x >= self.breakpoints[0]) & (x <= self.breakpoints[-1])
         return np.where(inside, d, 0.0)
 
