@@ -128,8 +128,15 @@ def fit_torque_curve(params: VehicleParams) -> SmoothCurve:
     return fit_smooth_curve(e.curve_speeds, e.curve_torques, e.max_fit_deviation, pinned=(len(e.curve_speeds) - 1,))
 
 
-def _forces(p: VehicleParams, torque: SmoothCurve, converter: SmoothCurve | None, x, u, d, ratio, shift_factor):
-    """All model quantities as CasADi expressions; returns ``(xdot, outputs_dict)``."""
+def _forces(
+    p: VehicleParams, torque: SmoothCurve, converter: SmoothCurve | None, x, u, d, ratio, shift_factor,
+    select_piece: bool = False,
+):
+    """All model quantities as CasADi expressions; returns ``(xdot, outputs_dict)``.
+
+    ``select_piece`` is passed to :meth:`SmoothCurve.symbolic` (the form that is cheaper to
+    differentiate, the same values).
+    """
     body, tyres, dl, eng, lau = p.body, p.tyres, p.driveline, p.engine, p.launch
     v, load = x[1], x[2]
     throttle, brake = u[0], u[1]
@@ -148,13 +155,13 @@ def _forces(p: VehicleParams, torque: SmoothCurve, converter: SmoothCurve | None
     slip_width = 0.05 * eng.idle_speed
     engine_speed, coupled = smooth_max_and_step(input_speed, launch_speed, slip_width)
 
-    full_load = ca.if_else(engine_speed < eng.cutoff_speed, torque.symbolic(engine_speed), 0.0)
+    full_load = ca.if_else(engine_speed < eng.cutoff_speed, torque.symbolic(engine_speed, select_piece), 0.0)
     friction_slope = (eng.friction_torque_cutoff - eng.friction_torque_idle) / (eng.cutoff_speed - eng.idle_speed)
     friction = eng.friction_torque_idle + friction_slope * (engine_speed - eng.idle_speed)
     engine_torque = load * full_load - (1.0 - load) * coupled * friction
     if converter is not None:
         # The lock-up clutch closes once the converter stops slipping: ratio 1 when coupled.
-        torque_ratio = coupled + (1.0 - coupled) * converter.symbolic(input_speed / engine_speed)
+        torque_ratio = coupled + (1.0 - coupled) * converter.symbolic(input_speed / engine_speed, select_piece)
     else:
         torque_ratio = 1.0
     drive_force = shift_factor * (dl.efficiency / r) * overall * torque_ratio * engine_torque
@@ -245,6 +252,7 @@ def build_vehicle(params: VehicleParams) -> VehicleModel:
         [x, u, d, schedule_throttle, engaged],
         ["x", "u", "d", "schedule_throttle", "engaged_gear"],
         smooth_gear(params, x[1], schedule_throttle, engaged, PREDICTION_SHIFT_WIDTH),
+        select_piece=True,  # the controller differentiates this form
     )
     model = VehicleModel(
         params, torque, converter, ode, outputs, ode_smooth, outputs_smooth, ode_predict, outputs_predict
@@ -253,11 +261,11 @@ def build_vehicle(params: VehicleParams) -> VehicleModel:
     return model
 
 
-def _smooth_functions(params, torque, converter, suffix, inputs, names, gear_logic):
+def _smooth_functions(params, torque, converter, suffix, inputs, names, gear_logic, select_piece=False):
     """``ode_<suffix>`` and ``outputs_<suffix>`` with a smooth gear logic ``(ratio, gear)``."""
     x, u, d = inputs[0], inputs[1], inputs[2]
     ratio, gear_number = gear_logic
-    xdot, out = _forces(params, torque, converter, x, u, d, ratio, 1.0)
+    xdot, out = _forces(params, torque, converter, x, u, d, ratio, 1.0, select_piece)
     ode = ca.Function(f"ode_{suffix}", inputs, [xdot], names, ["xdot"])
     outputs = ca.Function(
         f"outputs_{suffix}", inputs, [gear_number] + [out[k] for k in OUTPUT_NAMES[1:]], names, list(OUTPUT_NAMES)

@@ -56,21 +56,38 @@ class SmoothCurve:
         inside = (x >= self.breakpoints[0]) & (x <= self.breakpoints[-1])
         return np.where(inside, d, 0.0)
 
-    def symbolic(self, x: ca.SX) -> ca.SX:
-        """CasADi expression of the curve at ``x`` (clamped to the data range)."""
+    def symbolic(self, x: ca.SX, select_piece: bool = False) -> ca.SX:
+        """CasADi expression of the curve at ``x`` (clamped to the data range).
+
+        Parameters
+        ----------
+        x : casadi.SX
+        select_piece : bool
+            Select the piece's start and coefficients (constants) first and evaluate one cubic,
+            instead of evaluating every piece and selecting the value. The value is the same to
+            the last bit; derivatives are cheaper (a constant has none to select), plain
+            evaluation is dearer.
+        """
         b, c = self.breakpoints, self.coefficients
         xc = ca.if_else(x < b[0], b[0], ca.if_else(x > b[-1], b[-1], x))  # inline, where fmin/fmax are calls
-        value = _piece(c[:, -1], xc - b[-2])
+        if select_piece:
+            start, coeffs = float(b[-2]), [float(k) for k in c[:, -1]]
+            for i in range(c.shape[1] - 2, -1, -1):
+                inside = xc < b[i + 1]
+                start = ca.if_else(inside, float(b[i]), start)
+                coeffs = [ca.if_else(inside, float(k), selected) for k, selected in zip(c[:, i], coeffs)]
+            return _piece(coeffs, xc - start)
+        value = _piece([float(k) for k in c[:, -1]], xc - b[-2])
         for i in range(c.shape[1] - 2, -1, -1):
-            value = ca.if_else(xc < b[i + 1], _piece(c[:, i], xc - b[i]), value)
+            value = ca.if_else(xc < b[i + 1], _piece([float(k) for k in c[:, i]], xc - b[i]), value)
         return value
 
 
-def _piece(coeffs: np.ndarray, dx):
-    """Horner evaluation of one cubic piece."""
-    value = float(coeffs[0])
+def _piece(coeffs, dx):
+    """Horner evaluation of one cubic piece (coefficients highest power first)."""
+    value = coeffs[0]
     for k in coeffs[1:]:
-        value = value * dx + float(k)
+        value = value * dx + k
     return value
 
 

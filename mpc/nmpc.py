@@ -203,6 +203,12 @@ class SpeedTrackingOCP:
         self.interval = ca.Function(
             "interval", [x, u, d, schedule], [xk, fuel], ["x", "u", "d", "schedule"], ["xf", "fuel_rate"]
         )
+        # without the energy term the NLP needs the end state only: a function without the fuel
+        # output spares its evaluation and its derivatives in every Jacobian and gradient
+        shooting = self.interval
+        if settings.w_fuel == 0:
+            shooting = ca.Function("shooting", [x, u, d, schedule], [xk, 0], ["x", "u", "d", "schedule"],
+                                   ["xf", "fuel_rate"])
 
         # parameters: x0 (2), u_prev (2), payload, gear, v_ref (N+1), grade (N), wind (N), v_lim (N+1),
         # schedule throttle (N): the throttle of the previous plan, at which the shift speeds are taken
@@ -229,7 +235,7 @@ class SpeedTrackingOCP:
         accel_before = None
         for k in range(n):
             dk = ca.vertcat(grade[k], wind[k], payload)
-            xf, fuel_k = self.interval(X[:, k], U[:, k], dk, ca.vertcat(schedule_throttle[k], gear))
+            xf, fuel_k = shooting(X[:, k], U[:, k], dk, ca.vertcat(schedule_throttle[k], gear))
             g.append(X[:, k + 1] - xf)
             accel = (X[0, k + 1] - X[0, k]) / ts
             # jerk within the plan only: tying it to the measured acceleration would make the

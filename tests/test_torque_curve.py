@@ -29,6 +29,27 @@ def test_value_slope_and_curvature_continuous_at_every_knot(name, request):
 
 
 @pytest.mark.parametrize("name", ["car", "thesis_car", "truck"])
+def test_selected_piece_form_equals_scipy_and_the_default_form(name, request):
+    """Both symbolic forms give scipy's PPoly value, and the same value and slope to the last bit."""
+    model = request.getfixturevalue(name)
+    curves = [model.torque_curve] + ([model.converter_curve] if model.converter_curve is not None else [])
+    x = ca.SX.sym("x")
+    for curve in curves:
+        forms = []
+        for select_piece in (False, True):
+            y = curve.symbolic(x, select_piece)
+            forms.append(ca.Function("curve", [x], [y, ca.jacobian(y, x)]).map(4001))
+        lo, hi = curve.breakpoints[0], curve.breakpoints[-1]
+        knots = curve.breakpoints
+        spread = np.linspace(lo - 0.1 * (hi - lo), hi + 0.1 * (hi - lo), 4001 - 2 * len(knots))
+        grid = np.concatenate([spread, knots, np.nextafter(knots, -np.inf)])
+        (value, slope), (value_selected, slope_selected) = ([np.array(v).ravel() for v in f(grid)] for f in forms)
+        assert np.array_equal(value, value_selected) and np.array_equal(slope, slope_selected)
+        scale = np.max(np.abs(curve.points_y))
+        assert np.max(np.abs(value - curve(grid))) <= 1e-12 * scale
+
+
+@pytest.mark.parametrize("name", ["car", "thesis_car", "truck"])
 def test_deviation_bound_holds_and_is_reported(name, request):
     model = request.getfixturevalue(name)
     e = model.params.engine
