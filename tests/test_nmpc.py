@@ -259,3 +259,22 @@ def test_rti_rejects_an_iterate_from_a_failed_qp(car):
     params = _parameters(ocp, x0, u0, gear, preview)
     solution = ocp.solve(params, ocp.initial_guess(params, x0, u0))
     assert not solution.success and solution.status == "Unusable_Iterate"
+
+
+def test_sqp_converges_at_every_sample_of_the_car_steps_drive():
+    """Reference steps 80 -> 100 -> 70 -> 90 km/h: the soft comfort limits switch on and off along
+    the horizon at every step. With too few line-search trials the Gauss-Newton iterates cycled
+    there to the iteration cap (5 of 501 samples with 3 trials); every sample must now converge."""
+    from models.dynamics import build_vehicle
+    from mpc.study import driving_case, mpc_settings
+    from scenarios.scenario import load_scenario
+
+    scenario = load_scenario("car_steps")
+    model = build_vehicle(scenario.vehicle)
+    settings, fallback = mpc_settings(scenario, model)
+    assert settings.solver == "sqp"
+    controller = MPCController(model, settings, fallback)
+    result = run_closed_loop(model, controller, driving_case(scenario))
+    assert result.success
+    assert set(result.series["solver_status"]) == {"ok"}
+    assert controller.failures == 0
