@@ -104,8 +104,9 @@ class MPCSettings:
     line_search_iterations: int = 8
     """Line-search iterations of the SQP paths (0: full steps). When the merit function has not
     decreased after the last one the step is taken anyway, so too few let the Gauss-Newton
-    iterates cycle where a soft constraint's penalty switches on (3 left 6 of 501 steps of the
-    benchmark drive at the iteration cap; 8 leave none)."""
+    iterates cycle where a soft constraint's penalty switches on (on the 501 steps of the
+    benchmark drive, 3 left 6 at the iteration cap at N = 20; 8 leave none at N = 20 and 2 at
+    N = 50, where 12 leave none but 18 samples of the NEDC study fail instead of 2)."""
     qp_max_iter: int = 200
     """Iteration cap of the QP solver in ``sqp`` and ``rti`` mode (an active-set solver may
     need one iteration per bound that becomes active)."""
