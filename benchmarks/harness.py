@@ -141,7 +141,7 @@ def goals(benchmarks: dict) -> list[dict]:
             rows.append({"goal": f"{key} speedmpc_c p99 <= {GOALS['mpc_generated_c_p99_over_median']:g}x its median",
                          "figure": ratio, "met": met})
         elif key.startswith("plant"):
-            for name in ("rk", "cvodes"):
+            for name in ("rk", "rk_compiled", "cvodes"):
                 figure = bench["variants"][name]["speedup_vs_scipy"]
                 met = None if figure is None else figure >= GOALS["simulation_vs_scipy"]
                 rows.append({"goal": f"{key} {name} >= {GOALS['simulation_vs_scipy']:g}x scipy", "figure": figure,
@@ -243,10 +243,14 @@ def markdown(report: dict) -> str:
         "Accuracy: largest speed error against DOP853 at "
         "1e-13 with the same gear sequence; each method is timed at its loosest setting meeting "
         f"{report['config']['plant_target']:g} m/s. The drive cycle replays open loop the throttle and brake a PI "
-        "controller applied in closed loop over the NEDC repeated to the run's length.",
+        "controller applied in closed loop over the NEDC repeated to the run's length. `rk_compiled` is `rk` "
+        "with its steps and outputs compiled to C by the system compiler (cached on disk). Each method's first "
+        "run at its setting (the accuracy check, which also builds what later runs reuse, such as the compiled "
+        "library) is shown apart and not timed.",
         "",
-        "| run | method | setting | max speed error m/s | median ms | p99 ms | max ms | runs | speed-up vs scipy |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| run | method | setting | max speed error m/s | first run ms | median ms | p99 ms | max ms | runs "
+        "| speed-up vs scipy |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for key, bench in report["benchmarks"].items():
         if not key.startswith("plant"):
@@ -254,11 +258,12 @@ def markdown(report: dict) -> str:
         label = f"{key[6:]} ({bench['simulated_s']:g} s, {bench['steps']} steps, {bench['gear_shifts']} shifts)"
         for name, row in bench["variants"].items():
             if row["median_s"] is None:
-                lines.append(f"| {label} | {name} | target not met |  |  |  |  |  |  |")
+                lines.append(f"| {label} | {name} | target not met |  |  |  |  |  |  |  |")
                 continue
             lines.append(
                 f"| {label} | {name} | {json.dumps(row['settings'])} | {_number(row['max_speed_error_mps'])} | "
-                f"{_number(row['median_ms'], 4)} | {_number(row['p99_ms'], 4)} | {_number(row['max_ms'], 4)} | "
+                f"{_number(1e3 * row['first_run_s'], 4)} | {_number(row['median_ms'], 4)} | "
+                f"{_number(row['p99_ms'], 4)} | {_number(row['max_ms'], 4)} | "
                 f"{row['runs']} | {_number(row['speedup_vs_scipy'])} |"
             )
     b = report["benchmarks"]["batch"]

@@ -13,9 +13,15 @@ steps with unchanged inputs and gear, ``t_eval`` on the step grid, instead of on
 * ``drive_cycle``: a 30-minute drive, the throttle and brake a PI controller applied in
   closed loop over the NEDC repeated to 1800 s, replayed open loop.
 
+``rk_compiled`` is ``rk`` with its steps and outputs compiled to C by the system compiler
+(:mod:`models.compiled`); the compiled library is cached on disk, so only a first run on a
+machine compiles.
+
 Accuracy is the largest speed error against a very tight reference (``solve_ivp`` DOP853 at
 rtol = atol = 1e-13) with the same gear sequence. For every method the loosest setting that
-meets the target error is found and timed; the ratio compares wall times at equal accuracy.
+meets the target error is found; that first run (which also builds what later runs reuse,
+such as a compiled library) is reported as ``first_run_s``, and ``repeats`` further runs are
+timed. The ratio compares median wall times at equal accuracy.
 Run as a script it measures the full-throttle run and writes ``results/benchmarks/plant.json``.
 """
 
@@ -42,6 +48,7 @@ from scenarios.cycles import nedc
 
 SETTINGS = {
     "rk": [{"rk_substeps": n} for n in (1, 2, 4, 8, 16)],
+    "rk_compiled": [{"rk_substeps": n, "compiled": True} for n in (1, 2, 4, 8, 16)],
     "cvodes": [{"tolerance": t} for t in (1e-4, 1e-6, 1e-8, 1e-10, 1e-12)],
     "scipy": [{"tolerance": t} for t in (1e-3, 1e-4, 1e-6, 1e-8, 1e-10, 1e-12)],
 }
@@ -53,9 +60,13 @@ CYCLE_SAMPLE_TIME = 0.2
 """Sample time [s] of the PI controller whose commands the drive cycle replays."""
 
 
-def _run(model, duration, method, settings, inputs):
+VARIANT_METHODS = {"rk": "rk", "rk_compiled": "rk", "cvodes": "cvodes", "scipy": "scipy"}
+"""The :func:`models.simulate.simulate` method of each variant (``rk_compiled``: ``rk`` with ``compiled=True``)."""
+
+
+def _run(model, duration, variant, settings, inputs):
     start = time.perf_counter()
-    result = simulate(model, duration, method=method, **inputs, **settings)
+    result = simulate(model, duration, method=VARIANT_METHODS[variant], **inputs, **settings)
     return result, time.perf_counter() - start
 
 
@@ -96,7 +107,7 @@ def run(duration: float, target: float, repeats: int, case: str = "full_throttle
     target : float
         Largest speed error against the reference [m/s] a setting must meet.
     repeats : int
-        Timed runs per method (the run that met the target is the first of them).
+        Timed runs per method, after the run that met the target.
     case : str
         ``"full_throttle"`` or ``"drive_cycle"`` (see module docstring).
     progress : callable, optional
@@ -110,18 +121,18 @@ def run(duration: float, target: float, repeats: int, case: str = "full_throttle
     say(f"plant {case}: reference (DOP853 {REFERENCE_TOLERANCE:g})")
     reference, ref_time = _run(model, duration, "scipy", {"tolerance": REFERENCE_TOLERANCE}, inputs)
     rows = {}
-    for method, candidates in SETTINGS.items():
+    for variant, candidates in SETTINGS.items():
         for settings in candidates:
-            say(f"plant {case}: {method} {settings}")
-            result, elapsed = _run(model, duration, method, settings, inputs)
+            say(f"plant {case}: {variant} {settings}")
+            result, first = _run(model, duration, variant, settings, inputs)
             error = float(np.max(np.abs(result.v - reference.v)))
             if error <= target and np.array_equal(result.gear, reference.gear):
-                times = [elapsed] + [_run(model, duration, method, settings, inputs)[1] for _ in range(repeats - 1)]
-                rows[method] = {"settings": settings, "max_speed_error_mps": error, "median_s": float(np.median(times)),
-                                "runs": len(times), **timing_stats(times)}
+                times = [_run(model, duration, variant, settings, inputs)[1] for _ in range(repeats)]
+                rows[variant] = {"settings": settings, "max_speed_error_mps": error, "first_run_s": first,
+                                 "median_s": float(np.median(times)), "runs": len(times), **timing_stats(times)}
                 break
         else:
-            rows[method] = {"settings": None, "max_speed_error_mps": None, "median_s": None, "runs": 0}
+            rows[variant] = {"settings": None, "max_speed_error_mps": None, "median_s": None, "runs": 0}
     scipy_time = rows["scipy"]["median_s"]
     for row in rows.values():
         row["speedup_vs_scipy"] = scipy_time / row["median_s"] if row["median_s"] and scipy_time else None
@@ -153,12 +164,12 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     report = run(args.duration, args.target, args.repeats)
     write_text(Path(args.out) / "plant.json", json.dumps(report, indent=2) + "\n")
-    print(f"{'method':8s} {'settings':24s} {'max |dv| [m/s]':>15s} {'median [s]':>11s} {'vs scipy':>9s}")
+    print(f"{'method':12s} {'settings':40s} {'max |dv| [m/s]':>15s} {'median [s]':>11s} {'vs scipy':>9s}")
     for method, row in report["variants"].items():
         if row["median_s"] is None:
-            print(f"{method:8s} target not met")
+            print(f"{method:12s} target not met")
             continue
-        print(f"{method:8s} {json.dumps(row['settings']):24s} {row['max_speed_error_mps']:15.2e} "
+        print(f"{method:12s} {json.dumps(row['settings']):40s} {row['max_speed_error_mps']:15.2e} "
               f"{row['median_s']:11.3f} {row['speedup_vs_scipy']:8.1f}x")
     return 0
 

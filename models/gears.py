@@ -173,6 +173,70 @@ class Gearbox:
         elif engine < down and self.gear > self.params.launch.start_gear:
             self._shift(-1)
 
+    def replay(self, speeds, throttles, dt: float) -> tuple[int, bool]:
+        """Advance by consecutive steps up to the first that changes gear or shift factor.
+
+        The same as calling :meth:`update` with ``speeds[i]``, ``throttles[i]`` and ``dt`` for
+        ``i = 0, 1, ...`` and stopping after the first call that changes the gear or the shift
+        factor, but with the steps without a change evaluated at once (NumPy). The
+        comparisons see the same numbers the step-by-step updates would: times accumulate in
+        the same order, and the step that changes is made by :meth:`update` itself.
+
+        Parameters
+        ----------
+        speeds, throttles : array_like
+            Road speed [m/s] and throttle [-] of each step (finite; a throttle may be one number).
+        dt : float
+            Step length [s].
+
+        Returns
+        -------
+        steps : int
+            Updates made (``len(speeds)`` if none changed anything).
+        changed : bool
+            Whether the last of them changed the gear or the shift factor.
+        """
+        speeds = np.asarray(speeds, dtype=float)
+        m = len(speeds)
+        if m == 0:
+            return 0, False
+        throttles = np.broadcast_to(np.asarray(throttles, dtype=float), (m,))
+        dts = np.full(m, dt)
+        times = np.add.accumulate(np.concatenate([[self.time_in_gear], dts]))[1:]  # sequential, as update's +=
+        left = np.subtract.accumulate(np.concatenate([[self.shift_remaining], dts]))[1:]
+        remaining = np.where(left > 0, left, 0.0)  # max(0, r - dt) step by step: once 0 it stays 0
+        factors = np.where(remaining > 0, self.params.shifting.shift_torque_factor, 1.0)
+        event = factors != self.shift_factor
+        if not self.fixed:
+            free = ~(remaining > 0) & ~(times < self.params.shifting.min_time_in_gear)  # update's early returns
+            event |= self._shifts(speeds, throttles, free)
+        if not event.any():
+            self.time_in_gear, self.shift_remaining = float(times[-1]), float(remaining[-1])
+            return m, False
+        first = int(np.argmax(event))
+        if first:
+            self.time_in_gear, self.shift_remaining = float(times[first - 1]), float(remaining[first - 1])
+        self.update(float(speeds[first]), float(throttles[first]), dt)
+        return first + 1, True
+
+    def _shifts(self, speeds: np.ndarray, throttles: np.ndarray, free: np.ndarray) -> np.ndarray:
+        """Which of the steps :meth:`update` would shift at, where ``free`` allows a shift (vectorised)."""
+        p = self.params
+        up, down = shift_speeds(p, throttles)
+        engine = gearbox_input_speed(p, speeds, self.gear)
+        upshift = free & (engine > up) & (self.gear < p.n_gears)
+        if self.full_load is not None and upshift.any():
+            candidates = np.nonzero(upshift)[0]
+            speed, engine_now = speeds[candidates], engine[candidates]
+            after = gearbox_input_speed(p, speed, self.gear + 1)
+            power = throttles[candidates] * self.full_load(engine_now) * engine_now
+            available = self.full_load(after) * after
+            with np.errstate(divide="ignore", invalid="ignore"):
+                needed = np.where(available > 0, np.minimum(1.0, UPSHIFT_RESERVE * power / available), 1.0)
+            upshift[candidates] = after > shift_speeds(p, needed)[1]
+        downshift = free & ~upshift & (engine < down) & (self.gear > p.launch.start_gear)
+        return upshift | downshift
+
     def _next_gear_holds(self, speed: float, throttle: float, engine: float) -> bool:
         if self.full_load is None:
             return True

@@ -11,6 +11,10 @@ to ``[0, 1]``. Three integrators share that grid:
 * ``"scipy"``: ``scipy.integrate.solve_ivp`` on the same CasADi right-hand side, used as an
   independent reference in tests and benchmarks.
 
+``compiled=True`` evaluates the ``"rk"`` steps and the model outputs as C built by the system
+compiler (:mod:`models.compiled`) instead of in CasADi's virtual machine: the same numbers,
+several times faster, after a one-time compile per vehicle and road that is cached on disk.
+
 :func:`simulate` integrates the steps in chunks (:meth:`Plant.steps`): one integrator call
 covers many steps with the gear held. For ``rk`` that is a CasADi ``mapaccum`` of the
 clamped one-step integrator; the adaptive methods restart where the inputs change, with one
@@ -34,6 +38,7 @@ import casadi as ca
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from models.compiled import NumpyCall, compile_functions
 from models.dynamics import OUTPUT_NAMES, VehicleModel
 from models.gears import Gearbox, schedule_gear
 
@@ -42,6 +47,10 @@ FIRST_CHUNK = 16
 """Steps integrated in one call after a gear change (the chunk length doubles from there)."""
 LONGEST_CHUNK = 256
 """Most steps integrated in one call."""
+OUTPUT_BLOCK = 256
+"""Samples per call of the compiled outputs."""
+_COMPILED: dict[tuple[str, str], tuple[dict[int, ca.Function], ca.Function]] = {}
+"""Compiled many-step functions and outputs of this process, by the serialised step and outputs."""
 
 
 @dataclass(frozen=True)
@@ -147,16 +156,25 @@ def _as_function(value, name: str) -> Callable[[float], float]:
 
 
 class _Inputs:
-    """Throttle and brake of every step, each evaluated once, in order, and checked."""
+    """Throttle and brake of every step, each evaluated once, in order, and checked.
 
-    def __init__(self, throttle_fn, brake_fn, dt: float):
-        self.throttle_fn, self.brake_fn, self.dt = throttle_fn, brake_fn, dt
+    Constant inputs are checked once (by :func:`_as_function`) and filled in bulk.
+    """
+
+    def __init__(self, throttle, brake, dt: float):
+        self.throttle_fn, self.brake_fn = _as_function(throttle, "throttle"), _as_function(brake, "brake")
+        self.dt = dt
+        self.constant = None if callable(throttle) or callable(brake) else (float(throttle), float(brake))
         self.throttles: list[float] = []
         self.brakes: list[float] = []
         self.error: str | None = None
 
     def throttle(self, k: int) -> float:
         """Throttle of step ``k``; ``ValueError`` if an input of a step up to ``k`` is outside [0, 1]."""
+        if self.constant is not None and len(self.throttles) <= k:
+            more = k + 1 - len(self.throttles)
+            self.throttles.extend([self.constant[0]] * more)
+            self.brakes.extend([self.constant[1]] * more)
         while len(self.throttles) <= k:
             self._evaluate_next()
         return self.throttles[k]
@@ -172,6 +190,10 @@ class _Inputs:
     def controls(self, k: int, m: int) -> np.ndarray:
         """``(m, 2)`` throttle and brake of the (evaluated) steps ``k`` to ``k + m - 1``."""
         return np.array([self.throttles[k : k + m], self.brakes[k : k + m]]).T
+
+    def throttle_values(self, k: int, m: int) -> np.ndarray:
+        """``(m,)`` throttle of the (evaluated) steps ``k`` to ``k + m - 1``."""
+        return np.array(self.throttles[k : k + m])
 
     def _evaluate_next(self) -> None:
         if self.error is None:
@@ -210,6 +232,11 @@ class Plant:
         RK4 steps per ``dt`` for ``"rk"``.
     tolerance : float
         Relative and absolute tolerance for ``"cvodes"`` and ``"scipy"``.
+    compiled : bool
+        For ``"rk"``: evaluate the steps and the model outputs as C compiled by the system
+        compiler (:mod:`models.compiled`, cached on disk) instead of CasADi's virtual machine.
+        The numbers are the same; the first use of a vehicle and road on a machine compiles
+        (about a second).
     """
 
     def __init__(
@@ -221,6 +248,7 @@ class Plant:
         wind: Profile | None = None,
         rk_substeps: int = 4,
         tolerance: float = 1e-10,
+        compiled: bool = False,
     ):
         if method not in METHODS:
             raise ValueError(f"Plant: method = {method!r}: must be one of {list(METHODS)}")
@@ -228,6 +256,8 @@ class Plant:
             raise ValueError(f"Plant: dt = {dt!r}: must be a positive number of seconds")
         if not (isinstance(rk_substeps, int) and rk_substeps >= 1):
             raise ValueError(f"Plant: rk_substeps = {rk_substeps!r}: must be an integer >= 1")
+        if compiled and method != "rk":
+            raise ValueError(f"Plant: compiled = True needs method = 'rk', got method = {method!r}")
         self.model, self.dt, self.method, self.tolerance = model, dt, method, tolerance
         self.grade = grade or Profile.constant(0.0)
         self.wind = wind or Profile.constant(0.0)
@@ -247,8 +277,11 @@ class Plant:
             opts = {"number_of_finite_elements": rk_substeps, "simplify": True}
             self.integrator = ca.integrator("plant", "rk", dae, 0.0, dt, opts)
             self._rk_step = self._clamped_rk_step()
+            if compiled:
+                self._compile()
         else:
             self.integrator = None
+        self.compiled = compiled
 
     def step(self, x, throttle, brake, payload, ratio, shift_factor, t_start) -> np.ndarray:
         """State after one step of ``dt`` from ``x`` with the inputs held."""
@@ -316,13 +349,49 @@ class Plant:
     def _rk_steps(self, x, controls, payload, ratio, shift_factor, times):
         m = len(controls)
         held = np.array([payload, ratio, shift_factor])[:, None] * np.ones(m)
-        states, unclamped = self._rk_chunk(m)(x, np.vstack([controls.T, held, times]))
-        states = np.array(states).T
-        bad = np.nonzero(~np.isfinite(np.array(unclamped).ravel()))[0]
+        p = np.vstack([controls.T, held, times])
+        if self.compiled:  # compiled for powers of two: m in binary, the largest part first
+            parts, x0 = [], x
+            for start, size in _binary_parts(m):
+                states, unclamped = self._chunks[size](x0, p[:, start : start + size])
+                parts.append((states.T, unclamped.ravel()))
+                x0 = parts[-1][0][-1]
+            states, unclamped = np.vstack([s for s, _ in parts]), np.concatenate([u for _, u in parts])
+        else:
+            states, unclamped = self._rk_chunk(m)(x, p)
+            states, unclamped = np.array(states).T, np.array(unclamped).ravel()
+        bad = np.nonzero(~np.isfinite(unclamped))[0]
         if len(bad):
             states = states[: bad[0] + 1]
             states[-1] = np.nan
         return states
+
+    def evaluate_outputs(self, xs, us, d, ratios, factors, gears) -> dict[str, np.ndarray]:
+        """Every model output at samples (columns) of states, inputs, disturbances and gears."""
+        n = xs.shape[1]
+        columns = [xs, us, d, ratios, factors, gears]
+        if not self.compiled:
+            evaluated = self.model.outputs.map(n)(*columns)
+            return {name: np.array(val).ravel() for name, val in zip(OUTPUT_NAMES, evaluated)}
+        blocks = []
+        for start in range(0, n, OUTPUT_BLOCK):
+            index = np.minimum(np.arange(start, start + OUTPUT_BLOCK), n - 1)  # the last block repeats its last sample
+            blocks.append(np.vstack(self._outputs_block(*(c[:, index] for c in columns))))
+        rows = np.hstack(blocks)[:, :n]
+        return dict(zip(OUTPUT_NAMES, rows))
+
+    def _compile(self) -> None:
+        """Replace the many-step functions and the outputs by compiled ones (all chunk sizes a power of two)."""
+        key = (self._rk_step.serialize(), self.model.outputs.serialize())
+        if key not in _COMPILED:
+            sizes = [1 << i for i in range(LONGEST_CHUNK.bit_length())]
+            steps = [self._rk_step.mapaccum(f"plant_steps_{m}", m) for m in sizes]  # a mapaccum of 1 keeps its name
+            outputs = self.model.outputs.map(f"outputs_{OUTPUT_BLOCK}", "serial", OUTPUT_BLOCK, [], [])
+            compiled = compile_functions(steps + [outputs], "plant")
+            _COMPILED[key] = ({m: compiled[f.name()] for m, f in zip(sizes, steps)}, compiled[outputs.name()])
+        chunks, outputs = _COMPILED[key]
+        self._chunks = {m: NumpyCall(f) for m, f in chunks.items()}  # buffers of their own: one per plant
+        self._outputs_block = NumpyCall(outputs)
 
     def _clamped_rk_step(self) -> ca.Function:
         """``(x, p) -> (clamped state after one step, sum of the unclamped state)``."""
@@ -361,6 +430,17 @@ class Plant:
         return sol.y.T
 
 
+def _binary_parts(m: int) -> list[tuple[int, int]]:
+    """``(start, size)`` of consecutive parts of ``m`` steps, powers of two up to ``LONGEST_CHUNK``, largest first."""
+    parts = [(start, LONGEST_CHUNK) for start in range(0, m - m % LONGEST_CHUNK, LONGEST_CHUNK)]
+    start = m - m % LONGEST_CHUNK
+    for bit in range(LONGEST_CHUNK.bit_length() - 2, -1, -1):
+        if m & (1 << bit):
+            parts.append((start, 1 << bit))
+            start += 1 << bit
+    return parts
+
+
 def _clamp_until_first_change(states: np.ndarray) -> np.ndarray:
     """``states`` up to the first row a clamp changes (clamped) or that is not finite (as is)."""
     v, load = states[:, 1], states[:, 2]
@@ -393,6 +473,7 @@ def simulate(
     rk_substeps: int = 4,
     tolerance: float = 1e-10,
     stop_speed: float | None = None,
+    compiled: bool = False,
 ) -> SimulationResult:
     """Simulate the vehicle open loop.
 
@@ -423,6 +504,8 @@ def simulate(
         Accuracy settings of the ``"rk"`` and of the adaptive methods.
     stop_speed : float, optional
         Stop early once the speed reaches this value [m/s].
+    compiled : bool
+        For ``"rk"``: compiled steps and outputs (see :class:`Plant`).
 
     Returns
     -------
@@ -430,10 +513,10 @@ def simulate(
     """
     if not (duration > 0 and math.isfinite(duration)):
         raise ValueError(f"simulate: duration = {duration!r}: must be a positive number of seconds")
-    throttle_fn, brake_fn = _as_function(throttle, "throttle"), _as_function(brake, "brake")
-    plant = Plant(model, dt, method, grade, wind, rk_substeps, tolerance)
+    inputs = _Inputs(throttle, brake, dt)
+    plant = Plant(model, dt, method, grade, wind, rk_substeps, tolerance, compiled)
     p = model.params
-    u0 = float(throttle_fn(0.0))
+    u0 = inputs.throttle(0)
     if fixed_gear is not None:
         gearbox = Gearbox(p, fixed_gear, fixed=True)
     else:
@@ -441,7 +524,6 @@ def simulate(
             p, gear0 if gear0 is not None else schedule_gear(p, speed0, u0), full_load=model.full_load_torque
         )
     n = int(math.ceil(duration / dt - 1e-9))
-    inputs = _Inputs(throttle_fn, brake_fn, dt)
     xs = np.zeros((n + 1, 3))
     gears = np.zeros(n + 1, dtype=int)
     ratios = np.zeros(n + 1)
@@ -466,19 +548,19 @@ def simulate(
             status, message, last = "failed", f"integration failed at t = {k * dt:.3f} s: {exc}", k
             break
         finite = len(states) if np.all(np.isfinite(states[-1])) else len(states) - 1
-        j, changed = k, False
-        for v in states[:finite, 1].tolist():
-            j += 1
-            gearbox.update(v, inputs.throttle(j), dt)
-            if stop_speed is not None and v >= stop_speed:
-                status, message, last = "stopped", f"reached {stop_speed} m/s", j
-                break
-            if gearbox.gear != gear or gearbox.shift_factor != factor:
-                changed = True
-                break
-        else:
-            if finite < len(states):
-                status, message, last = "failed", f"non-finite state at t = {j * dt + dt:.3f} s", j
+        speeds, stop_at = states[:finite, 1], None  # the gearbox is updated with the speed after each step
+        if stop_speed is not None and np.any(speeds >= stop_speed):
+            stop_at = int(np.argmax(speeds >= stop_speed)) + 1
+            speeds = speeds[:stop_at]
+        valid = inputs.valid_steps(k + 1, len(speeds))
+        used, changed = gearbox.replay(speeds[:valid], inputs.throttle_values(k + 1, valid), dt)
+        j = k + used
+        if used == stop_at:
+            status, message, last, changed = "stopped", f"reached {stop_speed} m/s", j, False
+        elif not changed and used < len(speeds):
+            inputs.throttle(j + 1)  # raises the input's error
+        elif not changed and finite < len(states):
+            status, message, last = "failed", f"non-finite state at t = {j * dt + dt:.3f} s", j
         if j > k:
             xs[k + 1 : j + 1] = states[: j - k]
             gears[k + 1 : j + 1], ratios[k + 1 : j + 1], factors[k + 1 : j + 1] = gear, ratio, factor
@@ -495,8 +577,7 @@ def simulate(
     grades = plant.grade(xs[:, 0])
     winds = plant.wind(t)
     d = np.vstack([grades, winds, np.full_like(t, payload)])
-    evaluated = model.outputs.map(len(t))(xs.T, us.T, d, ratios[None, :], factors[None, :], gears[None, :])
-    outputs = {name: np.array(val).ravel() for name, val in zip(OUTPUT_NAMES, evaluated)}
+    outputs = plant.evaluate_outputs(xs.T, us.T, d, ratios[None, :], factors[None, :], gears[None, :])
     return SimulationResult(
         t=t,
         s=xs[:, 0],

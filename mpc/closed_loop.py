@@ -295,7 +295,7 @@ class ClosedLoop:
         while j < end:
             # one integrator call for the steps left with the gear held; the gearbox is updated
             # between the steps as it would be step by step, and a change starts a new call
-            gear, factor, m = gearbox.gear, gearbox.shift_factor, min(chunk, end - j)
+            factor, m = gearbox.shift_factor, min(chunk, end - j)
             try:
                 times = t + np.arange(j, j + m) * dt
                 states = self.plant.steps(x, controls[:m], case.payload, gearbox.ratio, factor, times)
@@ -304,13 +304,10 @@ class ClosedLoop:
                     raise
                 chunk = m // 2  # find the failing step by bisection
                 continue
-            for state in states:
-                x, j = state, j + 1
-                if j == end:
-                    break
-                gearbox.update(x[1], command.throttle, dt)
-                if gearbox.gear != gear or gearbox.shift_factor != factor:
-                    break
+            # the gearbox is updated after each step but the sample's last, which waits for the next command
+            used, changed = gearbox.replay(states[: min(len(states), end - j - 1), 1], command.throttle, dt)
+            consumed = used if changed else min(len(states), end - j)
+            x, j = states[consumed - 1], j + consumed
         self._substep += steps
         self.x = x
         if self._substep == self.substeps and not np.all(np.isfinite(x)):

@@ -1,9 +1,21 @@
-"""Shared fixtures: bundled vehicles are loaded and built once per test session."""
+"""Shared fixtures: bundled vehicles are loaded and built once per test session.
+
+Compiled functions (:mod:`models.compiled`) go to a cache folder of the session, not the user's.
+"""
 
 import pytest
 
+from models.compiled import CACHE_ENV
 from models.dynamics import build_vehicle
 from models.vehicle_file import load_vehicle
+
+
+@pytest.fixture(scope="session", autouse=True)
+def compiled_cache(tmp_path_factory):
+    """A fresh cache folder for compiled functions, for the whole session."""
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv(CACHE_ENV, str(tmp_path_factory.mktemp("compiled")))
+        yield
 
 
 @pytest.fixture(scope="session")

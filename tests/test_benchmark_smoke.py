@@ -20,7 +20,7 @@ SMOKE = BenchConfig("smoke", horizons=(20,), mpc_duration=2.0, full_throttle_s=1
 
 def test_plant_benchmark_harness_runs_and_variants_agree():
     report = run(duration=2.0, target=1e-5, repeats=1)
-    assert set(report["variants"]) == {"rk", "cvodes", "scipy"}
+    assert set(report["variants"]) == {"rk", "rk_compiled", "cvodes", "scipy"}
     for row in report["variants"].values():
         assert row["max_speed_error_mps"] is not None and row["max_speed_error_mps"] <= 1e-5
         assert row["median_s"] > 0

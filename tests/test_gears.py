@@ -124,3 +124,46 @@ def test_anti_hunting_upshift_needs_a_power_reserve_in_the_next_gear(truck):
     full = Gearbox(params, 10, full_load=truck.full_load_torque)
     full.update(fast, 1.0, 1.0)
     assert full.gear == 11
+
+
+def _speed_walk(params, rng, steps, dt):
+    """Speeds that wander up and down through every shift band, with throttles that jump."""
+    d = params.driveline
+    top = params.engine.cutoff_speed * params.tyres.radius / (d.gear_ratios[-1] * d.final_drive)
+    accel = np.repeat(rng.uniform(-4.0, 4.0, steps // 50 + 1), 50)[:steps]
+    speeds = np.clip(np.cumsum(accel * dt) + 0.3 * top, 0.0, 0.95 * top)
+    throttles = np.repeat(rng.choice([0.0, 0.3, 0.7, 1.0], steps // 37 + 1), 37)[:steps]
+    return speeds, throttles
+
+
+@pytest.mark.parametrize("name", ["car", "truck"])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_replay_equals_step_by_step_updates(name, seed, request):
+    model = request.getfixturevalue(name)
+    params, dt = model.params, 0.01
+    speeds, throttles = _speed_walk(params, np.random.default_rng(seed), 20000, dt)
+    start = schedule_gear(params, speeds[0], throttles[0])
+    stepwise = Gearbox(params, start, full_load=model.full_load_torque)
+    states = []
+    for v, u in zip(speeds, throttles):
+        stepwise.update(v, u, dt)
+        states.append((stepwise.gear, stepwise.shift_factor, stepwise.time_in_gear, stepwise.shift_remaining))
+    replayed = Gearbox(params, start, full_load=model.full_load_torque)
+    k, calls = 0, 0
+    while k < len(speeds):
+        before = (replayed.gear, replayed.shift_factor)
+        used, changed = replayed.replay(speeds[k : k + 300], throttles[k : k + 300], dt)
+        k, calls = k + used, calls + 1
+        after = (replayed.gear, replayed.shift_factor, replayed.time_in_gear, replayed.shift_remaining)
+        assert after == states[k - 1]  # exactly: the same numbers as step by step
+        assert changed == (after[:2] != before)
+        if changed:  # and no earlier step of the call changed anything
+            assert all(state[:2] == before for state in states[k - used : k - 1])
+    shifts = int(np.count_nonzero(np.diff([s[0] for s in states])))
+    assert shifts >= 10 and calls > shifts  # the walk shifts often, so the test sees many events
+
+
+def test_replay_of_a_fixed_gear_box_changes_nothing(car):
+    box = Gearbox(car.params, 2, fixed=True)
+    assert box.replay(np.linspace(0.0, 60.0, 500), 1.0, 0.01) == (500, False)
+    assert box.gear == 2

@@ -70,12 +70,13 @@ def _states(run):
     return np.column_stack([run.s, run.v, run.load])
 
 
+@pytest.mark.parametrize("compiled", [False, True])
 @pytest.mark.parametrize("vehicle", ["car", "truck"])
 @pytest.mark.parametrize("case", list(CASES))
-def test_chunked_rk_equals_the_stepwise_loop(request, vehicle, case):
+def test_chunked_rk_equals_the_stepwise_loop(request, vehicle, case, compiled):
     model = request.getfixturevalue(vehicle)
     kwargs = CASES[case]
-    run = simulate(model, **kwargs, load0=0.0, method="rk")
+    run = simulate(model, **kwargs, load0=0.0, method="rk", compiled=compiled)
     xs, gears, factors, failure = _stepwise(model, **kwargs)
     assert run.status == "finished" and failure is None
     np.testing.assert_array_equal(run.gear, gears)
@@ -109,10 +110,11 @@ def test_chunked_run_stops_at_the_same_step(car):
     np.testing.assert_allclose(_states(run), xs, rtol=1e-13, atol=1e-12)
 
 
-@pytest.mark.parametrize("method", ["rk", "cvodes"])
+@pytest.mark.parametrize("method", ["rk", "rk_compiled", "cvodes"])
 def test_non_finite_state_ends_the_run_where_the_stepwise_loop_does(car, method):
     broken = Profile((0.0, 30.0, 31.0), (0.0, 0.0, math.nan))  # grade undefined beyond 30 m
-    run = simulate(car, 10.0, throttle=1.0, load0=0.0, grade=broken, method=method)
+    compiled, method = method == "rk_compiled", method.removesuffix("_compiled")
+    run = simulate(car, 10.0, throttle=1.0, load0=0.0, grade=broken, method=method, compiled=compiled)
     xs, gears, _, failure = _stepwise(car, 10.0, lambda t: 1.0, lambda t: 0.0, grade=broken, method=method)
     assert failure is not None and run.status == "failed" and not run.success
     assert run.message.split(":")[0] == failure  # (the integrator's own message follows the colon)
