@@ -31,6 +31,7 @@ tolerance.
 from __future__ import annotations
 
 import math
+import weakref
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -49,8 +50,8 @@ LONGEST_CHUNK = 256
 """Most steps integrated in one call."""
 OUTPUT_BLOCK = 256
 """Samples per call of the compiled outputs."""
-_COMPILED: dict[tuple[str, str], tuple[dict[int, ca.Function], ca.Function]] = {}
-"""Compiled many-step functions and outputs of this process, by the serialised step and outputs."""
+_COMPILED: dict[tuple, tuple[weakref.ref, dict[int, ca.Function], ca.Function]] = {}
+"""Compiled many-step functions and outputs of this process, by model, dt, RK steps, grade and wind."""
 
 
 @dataclass(frozen=True)
@@ -175,8 +176,8 @@ class _Inputs:
             more = k + 1 - len(self.throttles)
             self.throttles.extend([self.constant[0]] * more)
             self.brakes.extend([self.constant[1]] * more)
-        while len(self.throttles) <= k:
-            self._evaluate_next()
+        if len(self.throttles) <= k:
+            self._evaluate_until(k)
         return self.throttles[k]
 
     def valid_steps(self, k: int, m: int) -> int:
@@ -195,16 +196,21 @@ class _Inputs:
         """``(m,)`` throttle of the (evaluated) steps ``k`` to ``k + m - 1``."""
         return np.array(self.throttles[k : k + m])
 
-    def _evaluate_next(self) -> None:
-        if self.error is None:
-            t = len(self.throttles) * self.dt
-            u = (float(self.throttle_fn(t)), float(self.brake_fn(t)))
-            if 0.0 <= u[0] <= 1.0 and 0.0 <= u[1] <= 1.0:
-                self.throttles.append(u[0])
-                self.brakes.append(u[1])
-                return
-            self.error = f"simulate: at t = {t:.3f} s throttle = {u[0]!r}, brake = {u[1]!r}: both must lie in [0, 1]"
-        raise ValueError(self.error)
+    def _evaluate_until(self, k: int) -> None:
+        """Evaluate the steps up to ``k``, in order; ``ValueError`` at the first invalid one."""
+        if self.error is not None:
+            raise ValueError(self.error)
+        throttle_fn, brake_fn, dt = self.throttle_fn, self.brake_fn, self.dt
+        throttles, brakes = self.throttles, self.brakes
+        for i in range(len(throttles), k + 1):
+            t = i * dt
+            u = (float(throttle_fn(t)), float(brake_fn(t)))
+            if not (0.0 <= u[0] <= 1.0 and 0.0 <= u[1] <= 1.0):
+                self.error = (f"simulate: at t = {t:.3f} s throttle = {u[0]!r}, brake = {u[1]!r}: "
+                              "both must lie in [0, 1]")
+                raise ValueError(self.error)
+            throttles.append(u[0])
+            brakes.append(u[1])
 
 
 def _power_of_two_at_most(m: int) -> int:
@@ -278,7 +284,7 @@ class Plant:
             self.integrator = ca.integrator("plant", "rk", dae, 0.0, dt, opts)
             self._rk_step = self._clamped_rk_step()
             if compiled:
-                self._compile()
+                self._compile(rk_substeps)
         else:
             self.integrator = None
         self.compiled = compiled
@@ -373,24 +379,26 @@ class Plant:
         if not self.compiled:
             evaluated = self.model.outputs.map(n)(*columns)
             return {name: np.array(val).ravel() for name, val in zip(OUTPUT_NAMES, evaluated)}
-        blocks = []
+        padding = -n % OUTPUT_BLOCK  # the last block repeats the last sample
+        columns = [np.pad(np.asarray(c, dtype=float), ((0, 0), (0, padding)), mode="edge") for c in columns]
+        rows = np.empty((len(OUTPUT_NAMES), n + padding))
         for start in range(0, n, OUTPUT_BLOCK):
-            index = np.minimum(np.arange(start, start + OUTPUT_BLOCK), n - 1)  # the last block repeats its last sample
-            blocks.append(np.vstack(self._outputs_block(*(c[:, index] for c in columns))))
-        rows = np.hstack(blocks)[:, :n]
-        return dict(zip(OUTPUT_NAMES, rows))
+            block = slice(start, start + OUTPUT_BLOCK)
+            rows[:, block] = np.vstack(self._outputs_block(*(c[:, block] for c in columns)))
+        return dict(zip(OUTPUT_NAMES, rows[:, :n]))
 
-    def _compile(self) -> None:
+    def _compile(self, rk_substeps: int) -> None:
         """Replace the many-step functions and the outputs by compiled ones (all chunk sizes a power of two)."""
-        key = (self._rk_step.serialize(), self.model.outputs.serialize())
-        if key not in _COMPILED:
+        key = (id(self.model), self.dt, rk_substeps, self.grade, self.wind)
+        model, chunks, outputs = _COMPILED.get(key, (lambda: None, None, None))
+        if model() is not self.model:  # (a model that was freed may have left its id to this one)
             sizes = [1 << i for i in range(LONGEST_CHUNK.bit_length())]
             steps = [self._rk_step.mapaccum(f"plant_steps_{m}", m) for m in sizes]  # a mapaccum of 1 keeps its name
             outputs = self.model.outputs.map(f"outputs_{OUTPUT_BLOCK}", "serial", OUTPUT_BLOCK, [], [])
             compiled = compile_functions(steps + [outputs], "plant")
-            _COMPILED[key] = ({m: compiled[f.name()] for m, f in zip(sizes, steps)}, compiled[outputs.name()])
-        chunks, outputs = _COMPILED[key]
-        self._chunks = {m: NumpyCall(f) for m, f in chunks.items()}  # buffers of their own: one per plant
+            chunks, outputs = {m: compiled[f.name()] for m, f in zip(sizes, steps)}, compiled[outputs.name()]
+            _COMPILED[key] = (weakref.ref(self.model), chunks, outputs)
+        self._chunks = _LazyCalls(chunks)  # buffers of their own: one per plant
         self._outputs_block = NumpyCall(outputs)
 
     def _clamped_rk_step(self) -> ca.Function:
@@ -428,6 +436,18 @@ class Plant:
         if not sol.success:
             raise RuntimeError(f"solve_ivp failed: {sol.message}")
         return sol.y.T
+
+
+class _LazyCalls(dict):
+    """A :class:`models.compiled.NumpyCall` per chunk size, made on first use."""
+
+    def __init__(self, functions: dict[int, ca.Function]):
+        super().__init__()
+        self.functions = functions
+
+    def __missing__(self, size: int) -> NumpyCall:
+        self[size] = NumpyCall(self.functions[size])
+        return self[size]
 
 
 def _binary_parts(m: int) -> list[tuple[int, int]]:
