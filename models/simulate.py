@@ -46,7 +46,7 @@ from models.gears import Gearbox, schedule_gear
 METHODS = ("cvodes", "rk", "scipy")
 FIRST_CHUNK = 16
 """Steps integrated in one call after a gear change (the chunk length doubles from there)."""
-LONGEST_CHUNK = 256
+LONGEST_CHUNK = 1024
 """Most steps integrated in one call."""
 OUTPUT_BLOCK = 256
 """Samples per call of the compiled outputs."""
