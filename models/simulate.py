@@ -242,7 +242,7 @@ class Plant:
         For ``"rk"``: evaluate the steps and the model outputs as C compiled by the system
         compiler (:mod:`models.compiled`, cached on disk) instead of CasADi's virtual machine.
         The numbers are the same; the first use of a vehicle and road on a machine compiles
-        (about a second).
+        (a few seconds).
     """
 
     def __init__(
