@@ -201,15 +201,19 @@ class SpeedTrackingOCP:
             k3 = ca.substitute(f, x, xk + h / 2 * k2)
             k4 = ca.substitute(f, x, xk + h * k3)
             xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        # In the MX form the derivatives of the interval calls are the interval's own (SX,
+        # reverse-mode) Jacobian times the seeds, not directional derivatives through the RK4
+        # stages: jac_penalty = 0 always takes that route (in C, 15 % off a converged step).
+        derivatives = {"jac_penalty": 0}
         self.interval = ca.Function(
-            "interval", [x, u, d, schedule], [xk, fuel], ["x", "u", "d", "schedule"], ["xf", "fuel_rate"]
+            "interval", [x, u, d, schedule], [xk, fuel], ["x", "u", "d", "schedule"], ["xf", "fuel_rate"], derivatives
         )
         # without the energy term the NLP needs the end state only: a function without the fuel
         # output spares its evaluation and its derivatives in every Jacobian and gradient
         shooting = self.interval
         if settings.w_fuel == 0:
             shooting = ca.Function("shooting", [x, u, d, schedule], [xk, 0], ["x", "u", "d", "schedule"],
-                                   ["xf", "fuel_rate"])
+                                   ["xf", "fuel_rate"], derivatives)
 
         # parameters: x0 (2), u_prev (2), payload, gear, v_ref (N+1), grade (N), wind (N), v_lim (N+1),
         # schedule throttle (N): the throttle of the previous plan, at which the shift speeds are taken
