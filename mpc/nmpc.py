@@ -201,9 +201,9 @@ class SpeedTrackingOCP:
             k3 = ca.substitute(f, x, xk + h / 2 * k2)
             k4 = ca.substitute(f, x, xk + h * k3)
             xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        # In the MX form the derivatives of the interval calls are the interval's own (SX,
-        # reverse-mode) Jacobian times the seeds, not directional derivatives through the RK4
-        # stages: jac_penalty = 0 always takes that route (in C, 15 % off a converged step).
+        # In the MX form the derivatives of the interval calls come from the interval's own SX
+        # Jacobian times the seeds, not from directional derivatives through the RK4 stages:
+        # jac_penalty = 0 always takes that route (the C step's N = 20 median about 15 % lower).
         derivatives = {"jac_penalty": 0}
         self.interval = ca.Function(
             "interval", [x, u, d, schedule], [xk, fuel], ["x", "u", "d", "schedule"], ["xf", "fuel_rate"], derivatives
