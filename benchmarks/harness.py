@@ -195,7 +195,8 @@ def markdown(report: dict) -> str:
         "extra states and the comfort terms are switched per stage by time-varying parameters (same optimum, "
         "2 more states per stage); IPOPT runs with do-mpc's defaults (MUMPS, tol 1e-8, no `expand`, warm "
         "start from its previous solution) with output silenced; only `make_step` is timed (filling its "
-        "parameters is not).",
+        "parameters is not). It is replayed twice, first and after all other variants, and its statistics "
+        "pool both passes, so that a drift of the machine's speed during the run shows and is shared.",
         "- **speedmpc_sqp_mx**: the SQP controller on the MX form of the OCP, the form the C export is "
         "generated from. **speedmpc_c**: that controller exported as C (`speedmpc export-c`), built with gcc "
         "-O2 -fno-math-errno -fno-semantic-interposition (the export's Makefile) and fed the same observations "
@@ -229,6 +230,13 @@ def markdown(report: dict) -> str:
                 lines.append(
                     f"\n{name} against its in-process twin {row['twin']}: largest command difference "
                     f"{row['max_difference_to_twin']:.3g}; same failed steps: {_number(row['same_failures_as_twin'])}."
+                )
+            if "median_ms_passes" in row:
+                first, second = row["median_ms_passes"]
+                lines.append(
+                    f"\n{name} was replayed before and after the other variants: medians {first:.3g} and "
+                    f"{second:.3g} ms (the table pools both passes); same commands in both: "
+                    f"{_number(row['same_commands_both_passes'])}."
                 )
         lines.append("")
     lines += [

@@ -32,6 +32,8 @@ from mpc.nmpc import MPCController, MPCSettings
 from mpc.pi import PISettings
 from mpc.pi_tuning import tune_pi
 
+BASELINE_VARIANT = "do_mpc"
+"""The variant speed-ups are measured against; it is run first and again after all others."""
 REFERENCE_VARIANT = "speedmpc_ipopt"
 """The variant whose closed loop is recorded and whose commands the others are checked against."""
 COMMAND_TOLERANCE = 1e-2
@@ -230,6 +232,10 @@ def run_variants(problem: StepProblem, names=None, progress=None) -> dict:
         difference to the reference variant over steps where neither failed
         (``max_command_difference``), ``agrees`` (within :data:`COMMAND_TOLERANCE`),
         ``speedup_vs_do_mpc`` (ratio of medians) and ``note``; or ``skipped`` with the reason.
+        The baseline (:data:`BASELINE_VARIANT`) is replayed a second time after the other
+        variants, so that a machine whose speed drifts during the run shows it: its row has
+        the median of each pass (``median_ms_passes``), its statistics pool both passes, and
+        ``same_commands_both_passes`` checks that the second pass repeated the first.
     """
     names = list(VARIANTS) if names is None else list(names)
     rows, runs = {}, {}
@@ -242,6 +248,14 @@ def run_variants(problem: StepProblem, names=None, progress=None) -> dict:
             runs[name] = VARIANTS[name](problem)
         except VariantUnavailable as exc:
             rows[name] = {"skipped": str(exc)}
+    first_pass = runs.get(BASELINE_VARIANT)
+    if first_pass is not None:
+        if progress:
+            progress(f"MPC N={problem.settings.horizon}: {BASELINE_VARIANT} again ({problem.steps} steps)")
+        second_pass = VARIANTS[BASELINE_VARIANT](problem)
+        runs[BASELINE_VARIANT] = dataclasses.replace(
+            first_pass, solve_times=np.concatenate([first_pass.solve_times, second_pass.solve_times])
+        )
     reference = runs.get(REFERENCE_VARIANT)
     reference_failed = reference.failed if reference is not None else np.zeros(problem.steps, dtype=bool)
     for name, run in runs.items():
@@ -260,6 +274,14 @@ def run_variants(problem: StepProblem, names=None, progress=None) -> dict:
             "agrees": worst is not None and worst <= COMMAND_TOLERANCE,
             "note": run.note,
         }
+    if first_pass is not None:
+        rows[BASELINE_VARIANT]["median_ms_passes"] = [
+            float(np.median(1e3 * np.asarray(run.solve_times))) for run in (first_pass, second_pass)
+        ]
+        rows[BASELINE_VARIANT]["same_commands_both_passes"] = bool(
+            np.array_equal(first_pass.commands, second_pass.commands)
+            and np.array_equal(first_pass.failed, second_pass.failed)
+        )
     for name, twin in TWINS.items():
         if name in runs and twin in runs:
             difference = np.abs(runs[name].commands - runs[twin].commands)

@@ -9,7 +9,14 @@ import pytest
 
 from benchmarks import batch
 from benchmarks.harness import BenchConfig, markdown, run_all, write_report
-from benchmarks.mpc_step import COMMAND_TOLERANCE, VariantRun, build_problem, register_variant, run_variants
+from benchmarks.mpc_step import (
+    COMMAND_TOLERANCE,
+    VARIANTS,
+    VariantRun,
+    build_problem,
+    register_variant,
+    run_variants,
+)
 from benchmarks.plant_vs_scipy import run
 from mpc.cli import main
 
@@ -115,3 +122,20 @@ def test_missing_do_mpc_is_skipped_in_quick_mode_and_stops_a_full_run(monkeypatc
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("speedmpc: error: do-mpc is not installed: pip install -e '.[bench]'")
     assert not list(tmp_path.iterdir())
+
+
+def test_the_baseline_is_replayed_twice_and_pooled(car, monkeypatch):
+    problem = build_problem(car, 20, 1.0)
+    calls = []
+
+    def baseline(p):
+        calls.append(len(calls))
+        times = np.full(p.steps, 1e-3 * (1 + len(calls)))  # the second pass is slower: 2 ms, then 3 ms
+        return VariantRun(times, np.array(p.reference_commands), np.zeros(p.steps, dtype=bool), "test")
+
+    monkeypatch.setitem(VARIANTS, "do_mpc", baseline)
+    rows = run_variants(problem, ["do_mpc", "speedmpc_ipopt"])
+    row = rows["do_mpc"]
+    assert len(calls) == 2 and row["median_ms_passes"] == pytest.approx([2.0, 3.0])
+    assert row["same_commands_both_passes"] and row["max_ms"] == pytest.approx(3.0)
+    assert row["median_ms"] == pytest.approx(2.5)  # both passes pooled
