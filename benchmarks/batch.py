@@ -24,6 +24,7 @@ import casadi as ca
 import numpy as np
 
 from benchmarks.timing import timing_stats
+from models.compiled import NumpyCall
 from models.dynamics import VehicleModel
 
 JIT_FLAGS = ["-O3", "-march=native", "-fno-semantic-interposition", "-fno-math-errno"]
@@ -85,33 +86,6 @@ def vehicle_run(model: VehicleModel, dt: float, steps: int, compile_c: bool) -> 
     return compiled, "jit C"
 
 
-def numpy_call(function: ca.Function, inputs: list[np.ndarray]):
-    """A call of ``function`` on fixed NumPy inputs that writes its one dense output into NumPy memory.
-
-    Uses ``casadi.Function.buffer``: no conversion to and from ``DM`` (converting a
-    3 x 600,000 result to NumPy takes longer than simulating it). Returns a callable that
-    evaluates and returns the output array (the same array at every call).
-    """
-    if function.nnz_out(0) != function.numel_out(0):
-        raise ValueError(f"numpy_call: output of {function.name()} is sparse; only dense outputs are supported")
-    buffer, evaluate = function.buffer()
-    # nonzeros are column-major: the transpose in C order
-    arguments = [np.ascontiguousarray(np.asarray(a, dtype=float).T) for a in inputs]
-    for i, argument in enumerate(arguments):
-        buffer.set_arg(i, memoryview(argument))
-    result = np.empty((function.size2_out(0), function.size1_out(0)))
-    buffer.set_res(0, memoryview(result))
-
-    def call() -> np.ndarray:
-        evaluate()
-        if buffer.ret() != 0:
-            raise RuntimeError(f"numpy_call: evaluation of {function.name()} failed")
-        return result.T
-
-    call.arguments = arguments  # kept alive as long as the call
-    return call
-
-
 def fleet(count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Initial states, inputs and disturbances of ``count`` vehicles (seeded).
 
@@ -155,11 +129,11 @@ def run(model: VehicleModel, vehicles: int, duration: float, dt: float, repeats:
     single, evaluation = vehicle_run(model, dt, steps, compile_c)
     batch = single.map(vehicles, "thread", threads) if threads > 1 else single.map(vehicles)
     x0, u, d = fleet(vehicles)
-    call = numpy_call(batch, [x0, u, d])
+    call = NumpyCall(batch)  # no conversion to and from DM: that takes longer than the simulation
     times, states = [], None
     for _ in range(repeats):
         start = time.perf_counter()
-        states = call()
+        states = call(x0, u, d)[0]
         times.append(time.perf_counter() - start)
     wall = float(np.median(times))
     x, p = ca.SX.sym("x", 3), ca.SX.sym("p", 5)

@@ -3,7 +3,6 @@
 import json
 import sys
 
-import casadi as ca
 import numpy as np
 import pytest
 
@@ -68,16 +67,6 @@ def test_batch_matches_single_vehicle_simulation(car):
     assert report["check"]["max_speed_difference_same_map_mps"] < 1e-9
     assert report["check"]["max_speed_error_vs_cvodes_1e-10_mps"] < 0.05
     assert report["vehicle_s_per_wall_s"] > 0
-
-
-def test_numpy_call_gives_the_outputs_of_an_ordinary_call():
-    x, y = ca.SX.sym("x", 3, 2), ca.SX.sym("y", 2)
-    f = ca.Function("f", [x, y], [ca.vertcat(x @ y, ca.sin(x[0, 1]) * y).T @ ca.DM([[1.0, 2.0, 3.0, 4.0, 5.0]]).T])
-    g = ca.Function("g", [x, y], [ca.repmat(x, 2, 3) * y[0] - y[1]])  # 6 x 6
-    rng = np.random.default_rng(4)
-    a, b = rng.normal(size=(3, 2)), rng.normal(size=(2, 1))
-    for function in (f, g):
-        np.testing.assert_array_equal(batch.numpy_call(function, [a, b])(), np.array(function(a, b)))
 
 
 def test_batch_step_with_held_constants_is_four_ode_evaluations(car):

@@ -46,6 +46,16 @@ def test_numpy_call_matches_the_function_and_rejects_sparse_outputs(tmp_path, mo
         NumpyCall(ca.Function("sparse_out", [x], [ca.diag(x)]))
 
 
+def test_numpy_call_gives_the_outputs_of_an_ordinary_call_for_matrices():
+    x, y = ca.SX.sym("x", 3, 2), ca.SX.sym("y", 2)
+    f = ca.Function("f", [x, y], [ca.vertcat(x @ y, ca.sin(x[0, 1]) * y).T @ ca.DM([[1.0, 2.0, 3.0, 4.0, 5.0]]).T])
+    g = ca.Function("g", [x, y], [ca.repmat(x, 2, 3) * y[0] - y[1]])  # 6 x 6
+    rng = np.random.default_rng(4)
+    a, b = rng.normal(size=(3, 2)), rng.normal(size=(2, 1))
+    for function in (f, g):
+        np.testing.assert_array_equal(NumpyCall(function)(a, b)[0], np.array(function(a, b)))
+
+
 def test_missing_compiler_is_a_clear_error(tmp_path, monkeypatch):
     monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
     monkeypatch.setenv("CC", "no-such-compiler")
