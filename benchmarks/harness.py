@@ -141,7 +141,7 @@ def goals(benchmarks: dict) -> list[dict]:
             rows.append({"goal": f"{key} speedmpc_c p99 <= {GOALS['mpc_generated_c_p99_over_median']:g}x its median",
                          "figure": ratio, "met": met})
         elif key.startswith("plant"):
-            for name in ("rk", "rk_compiled", "cvodes"):
+            for name in (variant for variant in bench["variants"] if variant != "scipy"):
                 figure = bench["variants"][name]["speedup_vs_scipy"]
                 met = None if figure is None else figure >= GOALS["simulation_vs_scipy"]
                 rows.append({"goal": f"{key} {name} >= {GOALS['simulation_vs_scipy']:g}x scipy", "figure": figure,

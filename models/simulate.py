@@ -172,10 +172,6 @@ class _Inputs:
 
     def throttle(self, k: int) -> float:
         """Throttle of step ``k``; ``ValueError`` if an input of a step up to ``k`` is outside [0, 1]."""
-        if self.constant is not None and len(self.throttles) <= k:
-            more = k + 1 - len(self.throttles)
-            self.throttles.extend([self.constant[0]] * more)
-            self.brakes.extend([self.constant[1]] * more)
         if len(self.throttles) <= k:
             self._evaluate_until(k)
         return self.throttles[k]
@@ -197,11 +193,16 @@ class _Inputs:
         return np.array(self.throttles[k : k + m])
 
     def _evaluate_until(self, k: int) -> None:
-        """Evaluate the steps up to ``k``, in order; ``ValueError`` at the first invalid one."""
+        """Evaluate the steps up to ``k``, in order (constants in bulk); ``ValueError`` at the first invalid one."""
         if self.error is not None:
             raise ValueError(self.error)
-        throttle_fn, brake_fn, dt = self.throttle_fn, self.brake_fn, self.dt
         throttles, brakes = self.throttles, self.brakes
+        if self.constant is not None:
+            more = k + 1 - len(throttles)
+            throttles.extend([self.constant[0]] * more)
+            brakes.extend([self.constant[1]] * more)
+            return
+        throttle_fn, brake_fn, dt = self.throttle_fn, self.brake_fn, self.dt
         for i in range(len(throttles), k + 1):
             t = i * dt
             u = (float(throttle_fn(t)), float(brake_fn(t)))
