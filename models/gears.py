@@ -19,6 +19,7 @@ Gears below ``launch.start_gear`` are never selected: the vehicle starts and sto
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -218,6 +219,21 @@ class Gearbox:
             self.time_in_gear, self.shift_remaining = float(times[first - 1]), float(remaining[first - 1])
         self.update(float(speeds[first]), float(throttles[first]), dt)
         return first + 1, True
+
+    def quiet_steps(self, dt: float) -> int:
+        """How many coming updates of ``dt`` seconds change nothing whatever the speed and throttle.
+
+        While a shift is under way: the updates before its torque interruption ends. Otherwise:
+        those before the minimum time in gear is reached (none in fixed-gear mode, where
+        nothing ever changes). Computed from the remaining times, so a chunk can be sized to
+        reach the first update that may change something; :meth:`replay` still decides.
+        """
+        if self.shift_remaining > 0:
+            return math.ceil(self.shift_remaining / dt) - 1
+        left = self.params.shifting.min_time_in_gear - self.time_in_gear
+        if self.fixed or not left > 0:
+            return 0
+        return math.ceil(left / dt) - 1
 
     def _shifts(self, speeds: np.ndarray, throttles: np.ndarray, free: np.ndarray) -> np.ndarray:
         """Which of the steps :meth:`update` would shift at, where ``free`` allows a shift (vectorised)."""

@@ -12,8 +12,11 @@ to ``[0, 1]``. Three integrators share that grid:
   independent reference in tests and benchmarks.
 
 ``compiled=True`` evaluates the ``"rk"`` steps and the model outputs as C built by the system
-compiler (:mod:`models.compiled`) instead of in CasADi's virtual machine: the same numbers,
-several times faster, after a one-time compile per vehicle and road that is cached on disk.
+compiler (:mod:`models.compiled`) instead of in CasADi's virtual machine, several times
+faster, after a one-time compile per vehicle and road that is cached on disk. The states are
+the same numbers; the outputs come from the compiled steps (each step also evaluates them at
+the state it starts from, with the road profiles inside) and equal the virtual machine's to
+rounding (1e-15 relative).
 
 :func:`simulate` integrates the steps in chunks (:meth:`Plant.steps`): one integrator call
 covers many steps with the gear held. For ``rk`` that is a CasADi ``mapaccum`` of the
@@ -22,15 +25,18 @@ call per run of steps with unchanged inputs (``cvodes``: an integrator with the 
 as output grid; ``scipy``: ``solve_ivp`` with ``t_eval`` on the step grid). The gearbox is
 then replayed over the chunk's states step by step; at the first step where it changes gear
 or shift factor (or the stop condition is met, or a state is not finite) the states after
-it are dropped and the next chunk starts there. The result is that of one integrator call
-per step: the same gears, and for ``rk`` the same states to rounding; ``cvodes`` and
-``scipy`` do not restart at every step, so they agree with a per-step run to their
-tolerance.
+it are dropped and the next chunk starts there, long enough to reach the first step at which
+the gearbox may change again (:meth:`models.gears.Gearbox.quiet_steps`). The result is that
+of one integrator call per step: the same gears, and for ``rk`` the same states to rounding;
+``cvodes`` and ``scipy`` do not restart at every step, so they agree with a per-step run to
+their tolerance.
 """
 
 from __future__ import annotations
 
+import functools
 import math
+import threading
 import weakref
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -45,7 +51,7 @@ from models.gears import Gearbox, schedule_gear
 
 METHODS = ("cvodes", "rk", "scipy")
 FIRST_CHUNK = 16
-"""Steps integrated in one call after a gear change (the chunk length doubles from there)."""
+"""Fewest steps integrated in one call after a gear change (the chunk length doubles from there)."""
 LONGEST_CHUNK = 1024
 """Most steps integrated in one call."""
 OUTPUT_BLOCK = 256
@@ -157,65 +163,73 @@ def _as_function(value, name: str) -> Callable[[float], float]:
 
 
 class _Inputs:
-    """Throttle and brake of every step, each evaluated once, in order, and checked.
+    """Throttle and brake of the steps ``0..n``, each evaluated once, in order, and checked.
 
     Constant inputs are checked once (by :func:`_as_function`) and filled in bulk.
     """
 
-    def __init__(self, throttle, brake, dt: float):
+    def __init__(self, throttle, brake, dt: float, n: int):
         self.throttle_fn, self.brake_fn = _as_function(throttle, "throttle"), _as_function(brake, "brake")
         self.dt = dt
         self.constant = None if callable(throttle) or callable(brake) else (float(throttle), float(brake))
-        self.throttles: list[float] = []
-        self.brakes: list[float] = []
+        self.values = np.empty((n + 1, 2))
+        """Throttle and brake of each step; the first :attr:`count` rows are evaluated."""
+        self.count = 0
         self.error: str | None = None
 
     def throttle(self, k: int) -> float:
         """Throttle of step ``k``; ``ValueError`` if an input of a step up to ``k`` is outside [0, 1]."""
-        if len(self.throttles) <= k:
+        if self.count <= k:
             self._evaluate_until(k)
-        return self.throttles[k]
+        return float(self.values[k, 0])
 
     def valid_steps(self, k: int, m: int) -> int:
         """How many of the ``m`` steps from ``k`` have valid inputs (the error waits for :meth:`throttle`)."""
         try:
             self.throttle(k + m - 1)
         except ValueError:
-            return len(self.throttles) - k
+            return self.count - k
         return m
 
     def controls(self, k: int, m: int) -> np.ndarray:
-        """``(m, 2)`` throttle and brake of the (evaluated) steps ``k`` to ``k + m - 1``."""
-        return np.array([self.throttles[k : k + m], self.brakes[k : k + m]]).T
+        """``(m, 2)`` throttle and brake of the (evaluated) steps ``k`` to ``k + m - 1`` (a view)."""
+        return self.values[k : min(k + m, self.count)]
 
     def throttle_values(self, k: int, m: int) -> np.ndarray:
-        """``(m,)`` throttle of the (evaluated) steps ``k`` to ``k + m - 1``."""
-        return np.array(self.throttles[k : k + m])
+        """``(m,)`` throttle of the (evaluated) steps ``k`` to ``k + m - 1`` (a view)."""
+        return self.values[k : min(k + m, self.count), 0]
 
     def _evaluate_until(self, k: int) -> None:
         """Evaluate the steps up to ``k``, in order (constants in bulk); ``ValueError`` at the first invalid one."""
         if self.error is not None:
             raise ValueError(self.error)
-        throttles, brakes = self.throttles, self.brakes
         if self.constant is not None:
-            more = k + 1 - len(throttles)
-            throttles.extend([self.constant[0]] * more)
-            brakes.extend([self.constant[1]] * more)
+            self.values[self.count : k + 1] = self.constant
+            self.count = k + 1
             return
         throttle_fn, brake_fn, dt = self.throttle_fn, self.brake_fn, self.dt
-        for i in range(len(throttles), k + 1):
-            t = i * dt
-            u = (float(throttle_fn(t)), float(brake_fn(t)))
-            if not (0.0 <= u[0] <= 1.0 and 0.0 <= u[1] <= 1.0):
-                self.error = (f"simulate: at t = {t:.3f} s throttle = {u[0]!r}, brake = {u[1]!r}: "
-                              "both must lie in [0, 1]")
-                raise ValueError(self.error)
-            throttles.append(u[0])
-            brakes.append(u[1])
+        rows = []
+        try:
+            for i in range(self.count, k + 1):
+                t = i * dt
+                u = (float(throttle_fn(t)), float(brake_fn(t)))
+                if not (0.0 <= u[0] <= 1.0 and 0.0 <= u[1] <= 1.0):
+                    self.error = (f"simulate: at t = {t:.3f} s throttle = {u[0]!r}, brake = {u[1]!r}: "
+                                  "both must lie in [0, 1]")
+                    raise ValueError(self.error)
+                rows.append(u)
+        finally:  # the valid steps are kept, also when an input fails
+            if rows:
+                self.values[self.count : self.count + len(rows)] = rows
+                self.count += len(rows)
 
 
 def _power_of_two_at_most(m: int) -> int:
     return 1 << (m.bit_length() - 1)
+
+
+def _power_of_two_at_least(m: int) -> int:
+    return 1 << (m - 1).bit_length()
 
 
 class Plant:
@@ -242,8 +256,8 @@ class Plant:
     compiled : bool
         For ``"rk"``: evaluate the steps and the model outputs as C compiled by the system
         compiler (:mod:`models.compiled`, cached on disk) instead of CasADi's virtual machine.
-        The numbers are the same; the first use of a vehicle and road on a machine compiles
-        (a few seconds).
+        The states are the same numbers, the outputs the same to rounding; the first use of a
+        vehicle and road on a machine compiles (a few seconds).
     """
 
     def __init__(
@@ -280,15 +294,25 @@ class Plant:
         """Many-step functions by number of steps, built when first needed."""
         if method == "cvodes":
             self.integrator = ca.integrator("plant", "cvodes", dae, 0.0, dt, self._cvodes_options)
-        elif method == "rk":
-            opts = {"number_of_finite_elements": rk_substeps, "simplify": True}
-            self.integrator = ca.integrator("plant", "rk", dae, 0.0, dt, opts)
-            self._rk_step = self._clamped_rk_step()
-            if compiled:
-                self._compile(rk_substeps)
-        else:
+        elif method != "rk":
             self.integrator = None
+        self._rk_dae, self._rk_substeps = dae, rk_substeps
         self.compiled = compiled
+        if compiled:
+            self._compile(rk_substeps)
+
+    @functools.cached_property
+    def integrator(self) -> ca.Function:
+        """The one-step ``"rk"`` integrator, built on first use (``"cvodes"`` sets its own, ``"scipy"`` None).
+
+        A compiled plant whose functions this process compiled before needs it only for :meth:`step`.
+        """
+        opts = {"number_of_finite_elements": self._rk_substeps, "simplify": True}
+        return ca.integrator("plant", "rk", self._rk_dae, 0.0, self.dt, opts)
+
+    @functools.cached_property
+    def _rk_step(self) -> ca.Function:
+        return self._clamped_rk_step()
 
     def step(self, x, throttle, brake, payload, ratio, shift_factor, t_start) -> np.ndarray:
         """State after one step of ``dt`` from ``x`` with the inputs held."""
@@ -331,7 +355,8 @@ class Plant:
         """
         controls = np.asarray(controls, dtype=float)
         if self.method == "rk":
-            return self._rk_steps(x, controls, payload, ratio, shift_factor, times)
+            states = self._rk_steps(x, controls, payload, ratio, shift_factor, times)
+            return states[0] if self.compiled else states
         m = len(controls)
         states, i = np.zeros((m, 3)), 0
         while i < m:  # one call per run of steps with unchanged inputs: the solvers restart at input changes
@@ -353,17 +378,46 @@ class Plant:
                 break
         return states[:i]
 
+    def steps_with_outputs(self, x, controls, payload, ratio, shift_factor, times, gear) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`steps`, and every model output at the start of each returned step (compiled ``"rk"`` only).
+
+        The compiled steps evaluate the outputs with the state they start from, so that they
+        come at almost no extra cost.
+
+        Parameters
+        ----------
+        x, controls, payload, ratio, shift_factor, times
+            As for :meth:`steps`.
+        gear : int
+            The engaged gear (the ``gear`` output).
+
+        Returns
+        -------
+        states : numpy.ndarray
+            As :meth:`steps` returns them, ``(m', 3)``.
+        outputs : numpy.ndarray
+            ``(len(OUTPUT_NAMES), m')``: the outputs at the start of each of those steps, in
+            the order of :data:`models.dynamics.OUTPUT_NAMES`.
+        """
+        if not self.compiled:
+            raise ValueError("Plant.steps_with_outputs: needs a compiled plant (method 'rk', compiled=True)")
+        states, outputs = self._rk_steps(x, np.asarray(controls, dtype=float), payload, ratio, shift_factor, times)
+        return states, np.vstack([np.full(len(states), float(gear)), outputs[:, : len(states)]])
+
     def _rk_steps(self, x, controls, payload, ratio, shift_factor, times):
+        """States as :meth:`steps` returns them; compiled, also the outputs but the gear at the steps' starts."""
         m = len(controls)
         held = np.array([payload, ratio, shift_factor])[:, None] * np.ones(m)
         p = np.vstack([controls.T, held, times])
+        outputs = None
         if self.compiled:  # compiled for powers of two: m in binary, the largest part first
             parts, x0 = [], x
             for start, size in _binary_parts(m):
-                states, unclamped = self._chunks[size](x0, p[:, start : start + size])
-                parts.append((states.T, unclamped.ravel()))
-                x0 = parts[-1][0][-1]
-            states, unclamped = np.vstack([s for s, _ in parts]), np.concatenate([u for _, u in parts])
+                parts.append(self._chunks[size](x0, p[:, start : start + size]))
+                x0 = parts[-1][0][:, -1]
+            states = np.hstack([states for states, _, _ in parts]).T
+            unclamped = np.concatenate([unclamped.ravel() for _, unclamped, _ in parts])
+            outputs = np.hstack([outputs for _, _, outputs in parts])
         else:
             states, unclamped = self._rk_chunk(m)(x, p)
             states, unclamped = np.array(states).T, np.array(unclamped).ravel()
@@ -371,7 +425,7 @@ class Plant:
         if len(bad):
             states = states[: bad[0] + 1]
             states[-1] = np.nan
-        return states
+        return (states, outputs) if self.compiled else states
 
     def evaluate_outputs(self, xs, us, d, ratios, factors, gears) -> dict[str, np.ndarray]:
         """Every model output at samples (columns) of states, inputs, disturbances and gears."""
@@ -385,7 +439,7 @@ class Plant:
         rows = np.empty((len(OUTPUT_NAMES), n + padding))
         for start in range(0, n, OUTPUT_BLOCK):
             block = slice(start, start + OUTPUT_BLOCK)
-            rows[:, block] = np.vstack(self._outputs_block(*(c[:, block] for c in columns)))
+            rows[:, block] = np.vstack(_thread_call(self._outputs)(*(c[:, block] for c in columns)))
         return dict(zip(OUTPUT_NAMES, rows[:, :n]))
 
     def _compile(self, rk_substeps: int) -> None:
@@ -394,13 +448,14 @@ class Plant:
         model, chunks, outputs = _COMPILED.get(key, (lambda: None, None, None))
         if model() is not self.model:  # (a model that was freed may have left its id to this one)
             sizes = [1 << i for i in range(LONGEST_CHUNK.bit_length())]
-            steps = [self._rk_step.mapaccum(f"plant_steps_{m}", m) for m in sizes]  # a mapaccum of 1 keeps its name
+            step = self._rk_step_and_outputs()
+            steps = [step.mapaccum(f"plant_steps_{m}", m) for m in sizes]  # a mapaccum of 1 keeps its name
             outputs = self.model.outputs.map(f"outputs_{OUTPUT_BLOCK}", "serial", OUTPUT_BLOCK, [], [])
             compiled = compile_functions(steps + [outputs], "plant")
             chunks, outputs = {m: compiled[f.name()] for m, f in zip(sizes, steps)}, compiled[outputs.name()]
             _COMPILED[key] = (weakref.ref(self.model), chunks, outputs)
-        self._chunks = _LazyCalls(chunks)  # buffers of their own: one per plant
-        self._outputs_block = NumpyCall(outputs)
+        self._chunks = _ThreadCalls(chunks)
+        self._outputs = outputs
 
     def _clamped_rk_step(self) -> ca.Function:
         """``(x, p) -> (clamped state after one step, sum of the unclamped state)``."""
@@ -410,6 +465,14 @@ class Plant:
         clamped = ca.vertcat(xf[0], ca.if_else(v < 0, 0, v), ca.if_else(load < 0, 0, ca.if_else(load > 1, 1, load)))
         # the sum is non-finite exactly when an entry of the unclamped state is (if_else keeps NaN, not inf)
         return ca.Function("plant_step", [x, p], [clamped, ca.sum1(xf)]).expand()
+
+    def _rk_step_and_outputs(self) -> ca.Function:
+        """``(x, p) -> (clamped state after one step, sum of the unclamped state, outputs at x but the gear)``."""
+        x, p = ca.SX.sym("x", 3), ca.SX.sym("p", 6)
+        clamped, total = self._rk_step(x, p)  # an expanded (SX) function
+        d = ca.vertcat(self.grade.symbolic(x[0]), self.wind.symbolic(p[5]), p[2])
+        outputs = self.model.outputs(x, p[0:2], d, p[3], p[4], 0.0)[1:]  # the gear is the caller's
+        return ca.Function("plant_step_outputs", [x, p], [clamped, total, ca.vertcat(*outputs)])
 
     def _rk_chunk(self, m: int) -> ca.Function:
         if m not in self._chunks:
@@ -439,16 +502,30 @@ class Plant:
         return sol.y.T
 
 
-class _LazyCalls(dict):
-    """A :class:`models.compiled.NumpyCall` per chunk size, made on first use."""
+_THREAD = threading.local()
+
+
+def _thread_call(function: ca.Function) -> NumpyCall:
+    """This thread's :class:`models.compiled.NumpyCall` of a compiled function, made on first use.
+
+    Its buffers serve every plant of the thread (a call fills them and returns new arrays), so
+    that a new plant does not set up buffers again; threads do not share them.
+    """
+    calls = _THREAD.__dict__.setdefault("calls", {})
+    call = calls.get(id(function))
+    if call is None:  # (the call holds the function, so its id is not reused while the call lives)
+        call = calls[id(function)] = NumpyCall(function)
+    return call
+
+
+class _ThreadCalls:
+    """The compiled many-step functions by chunk size, each called through :func:`_thread_call`."""
 
     def __init__(self, functions: dict[int, ca.Function]):
-        super().__init__()
         self.functions = functions
 
-    def __missing__(self, size: int) -> NumpyCall:
-        self[size] = NumpyCall(self.functions[size])
-        return self[size]
+    def __getitem__(self, size: int) -> NumpyCall:
+        return _thread_call(self.functions[size])
 
 
 def _binary_parts(m: int) -> list[tuple[int, int]]:
@@ -534,8 +611,9 @@ def simulate(
     """
     if not (duration > 0 and math.isfinite(duration)):
         raise ValueError(f"simulate: duration = {duration!r}: must be a positive number of seconds")
-    inputs = _Inputs(throttle, brake, dt)
     plant = Plant(model, dt, method, grade, wind, rk_substeps, tolerance, compiled)
+    n = int(math.ceil(duration / dt - 1e-9))
+    inputs = _Inputs(throttle, brake, dt, n)
     p = model.params
     u0 = inputs.throttle(0)
     if fixed_gear is not None:
@@ -544,7 +622,6 @@ def simulate(
         gearbox = Gearbox(
             p, gear0 if gear0 is not None else schedule_gear(p, speed0, u0), full_load=model.full_load_torque
         )
-    n = int(math.ceil(duration / dt - 1e-9))
     xs = np.zeros((n + 1, 3))
     gears = np.zeros(n + 1, dtype=int)
     ratios = np.zeros(n + 1)
@@ -555,13 +632,21 @@ def simulate(
     status, message, last = "finished", f"simulated {duration} s", n
     if stop_speed is not None and x[1] >= stop_speed:
         status, message, last = "stopped", f"reached {stop_speed} m/s", 0
+    outputs = np.zeros((len(OUTPUT_NAMES), n + 1))
+    have_outputs = np.zeros(n + 1, dtype=bool)  # compiled: the samples a used step gave the outputs of
     k, chunk = 0, FIRST_CHUNK
     while status == "finished" and k < n:
         # integrate a chunk of steps with the gear held, then replay the gearbox over its states
-        m = _power_of_two_at_most(inputs.valid_steps(k, min(chunk, n - k)))
+        m = inputs.valid_steps(k, min(chunk, n - k))
+        if not plant.compiled:  # the virtual machine's many-step functions are built for powers of two
+            m = _power_of_two_at_most(m)
         gear, ratio, factor = gearbox.gear, gearbox.ratio, gearbox.shift_factor
         try:
-            states = plant.steps(x, inputs.controls(k, m), payload, ratio, factor, np.arange(k, k + m) * dt)
+            times = np.arange(k, k + m) * dt
+            if plant.compiled:
+                states, chunk_outputs = plant.steps_with_outputs(x, inputs.controls(k, m), payload, ratio, factor, times, gear)
+            else:
+                states = plant.steps(x, inputs.controls(k, m), payload, ratio, factor, times)
         except RuntimeError as exc:
             if m > 1:
                 chunk = m // 2  # find the failing step by bisection
@@ -583,22 +668,27 @@ def simulate(
         elif not changed and finite < len(states):
             status, message, last = "failed", f"non-finite state at t = {j * dt + dt:.3f} s", j
         if j > k:
+            if plant.compiled:  # the outputs at the samples the used steps start from
+                outputs[:, k:j], have_outputs[k:j] = chunk_outputs[:, : j - k], True
             xs[k + 1 : j + 1] = states[: j - k]
             gears[k + 1 : j + 1], ratios[k + 1 : j + 1], factors[k + 1 : j + 1] = gear, ratio, factor
             gears[j], ratios[j], factors[j] = gearbox.gear, gearbox.ratio, gearbox.shift_factor
             x = states[j - k - 1]
         if changed:
-            chunk = FIRST_CHUNK
+            # up to the first step the gearbox may change at, as a power of two (one compiled call)
+            chunk = min(_power_of_two_at_least(max(FIRST_CHUNK, gearbox.quiet_steps(dt) + 1)), LONGEST_CHUNK)
         elif j - k == m:
             chunk = min(2 * chunk, LONGEST_CHUNK)
         k = j
     sl = slice(0, last + 1)
     xs, us, gears, ratios, factors = xs[sl], inputs.controls(0, last + 1), gears[sl], ratios[sl], factors[sl]
     t = np.arange(last + 1) * dt
-    grades = plant.grade(xs[:, 0])
-    winds = plant.wind(t)
-    d = np.vstack([grades, winds, np.full_like(t, payload)])
-    outputs = plant.evaluate_outputs(xs.T, us.T, d, ratios[None, :], factors[None, :], gears[None, :])
+    outputs, missing = outputs[:, sl], np.nonzero(~have_outputs[sl])[0]  # all samples, unless compiled
+    d = np.vstack([plant.grade(xs[missing, 0]), plant.wind(t[missing]), np.full(len(missing), payload)])
+    evaluated = plant.evaluate_outputs(
+        xs[missing].T, us[missing].T, d, ratios[None, missing], factors[None, missing], gears[None, missing]
+    )
+    outputs[:, missing] = np.vstack([evaluated[name] for name in OUTPUT_NAMES])
     return SimulationResult(
         t=t,
         s=xs[:, 0],
@@ -607,7 +697,7 @@ def simulate(
         throttle=us[:, 0],
         brake=us[:, 1],
         gear=gears,
-        outputs=outputs,
+        outputs=dict(zip(OUTPUT_NAMES, outputs)),
         success=status != "failed",
         status=status,
         message=message,

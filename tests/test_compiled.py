@@ -6,6 +6,7 @@ import pytest
 
 from models import compiled
 from models.compiled import CompileError, NumpyCall, compile_functions
+from models.dynamics import OUTPUT_NAMES
 from models.simulate import Plant, Profile, simulate
 
 
@@ -108,3 +109,24 @@ def test_compiled_steps_of_any_length_equal_the_virtual_machine(car):
         times = np.arange(m) * 0.01
         np.testing.assert_allclose(c.steps(x, controls, 100.0, 2.1, 1.0, times),
                                    vm.steps(x, controls, 100.0, 2.1, 1.0, times), rtol=1e-14, atol=1e-12)
+
+
+def test_compiled_steps_give_the_outputs_at_the_start_of_each_step(car):
+    hills = Profile((0.0, 50.0, 120.0), (0.0, 0.05, -0.02))
+    gusts = Profile((0.0, 1.0, 2.0), (0.0, 6.0, -2.0))
+    plant = Plant(car, 0.01, "rk", hills, gusts, compiled=True)
+    x = np.array([10.0, 12.0, 0.4])
+    m = 300
+    controls = np.column_stack([np.linspace(0.2, 0.9, m), np.r_[np.zeros(200), np.full(100, 0.3)]])
+    times = 1.5 + np.arange(m) * 0.01
+    states, outputs = plant.steps_with_outputs(x, controls, 80.0, 2.1, 0.6, times, 3)
+    np.testing.assert_array_equal(states, plant.steps(x, controls, 80.0, 2.1, 0.6, times))
+    starts = np.vstack([x, states[:-1]])
+    d = np.vstack([hills(starts[:, 0]), gusts(times), np.full(m, 80.0)])
+    vm = Plant(car, 0.01, "rk", hills, gusts)
+    expected = vm.evaluate_outputs(starts.T, controls.T, d, np.full((1, m), 2.1), np.full((1, m), 0.6), np.full((1, m), 3))
+    assert outputs.shape == (len(OUTPUT_NAMES), m)
+    for row, name in zip(outputs, OUTPUT_NAMES):
+        np.testing.assert_allclose(row, expected[name], rtol=1e-13, atol=1e-10, err_msg=name)
+    with pytest.raises(ValueError, match="needs a compiled plant"):
+        vm.steps_with_outputs(x, controls, 80.0, 2.1, 0.6, times, 3)

@@ -167,3 +167,30 @@ def test_replay_of_a_fixed_gear_box_changes_nothing(car):
     box = Gearbox(car.params, 2, fixed=True)
     assert box.replay(np.linspace(0.0, 60.0, 500), 1.0, 0.01) == (500, False)
     assert box.gear == 2
+
+
+@pytest.mark.parametrize("name", ["car", "truck"])
+def test_quiet_steps_change_nothing_and_reach_the_end_of_a_shift(name, request):
+    model = request.getfixturevalue(name)
+    params, dt = model.params, 0.01
+    speeds, throttles = _speed_walk(params, np.random.default_rng(3), 20000, dt)
+    box = Gearbox(params, schedule_gear(params, speeds[0], throttles[0]), full_load=model.full_load_torque)
+    before, after, quiet, under_way = [], [], [], []
+    for v, u in zip(speeds, throttles):
+        before.append((box.gear, box.shift_factor))
+        quiet.append(box.quiet_steps(dt))
+        under_way.append(box.shift_remaining > 0)
+        box.update(v, u, dt)
+        after.append((box.gear, box.shift_factor))
+    checked_shifts = 0
+    for i, q in enumerate(quiet):
+        assert all(state == before[i] for state in after[i : i + q])  # nothing changes in the quiet updates
+        if under_way[i] and i + q < len(after):  # and the next one ends the torque interruption
+            assert after[i + q] == (before[i][0], 1.0)
+            checked_shifts += 1
+    assert checked_shifts > 100 and max(quiet) > 10
+
+
+def test_quiet_steps_of_a_fixed_or_settled_gearbox_are_none(car):
+    assert Gearbox(car.params, 2, fixed=True).quiet_steps(0.01) == 0
+    assert Gearbox(car.params, 2).quiet_steps(0.01) == 0  # never shifted: the minimum time is over
