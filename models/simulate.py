@@ -282,33 +282,40 @@ class Plant:
         self.model, self.dt, self.method, self.tolerance = model, dt, method, tolerance
         self.grade = grade or Profile.constant(0.0)
         self.wind = wind or Profile.constant(0.0)
-        x = ca.SX.sym("x", 3)
-        p = ca.SX.sym("p", 6)  # throttle, brake, payload, gear ratio, shift factor, step start time
-        tau = ca.SX.sym("tau")
-        d = ca.vertcat(self.grade.symbolic(x[0]), self.wind.symbolic(p[5] + tau), p[2])
-        rhs = model.ode(x, p[0:2], d, p[3], p[4])
-        self.rhs = ca.Function("rhs", [tau, x, p], [rhs], ["t", "x", "p"], ["xdot"])
-        dae = {"x": x, "p": p, "t": tau, "ode": rhs}
         self._cvodes_options = {"abstol": tolerance, "reltol": tolerance, "max_num_steps": 100000}
         self._chunks: dict[int, ca.Function] = {}
         """Many-step functions by number of steps, built when first needed."""
-        if method == "cvodes":
-            self.integrator = ca.integrator("plant", "cvodes", dae, 0.0, dt, self._cvodes_options)
-        elif method != "rk":
-            self.integrator = None
-        self._rk_dae, self._rk_substeps = dae, rk_substeps
+        self._rk_substeps = rk_substeps
         self.compiled = compiled
         if compiled:
             self._compile(rk_substeps)
 
     @functools.cached_property
-    def integrator(self) -> ca.Function:
-        """The one-step ``"rk"`` integrator, built on first use (``"cvodes"`` sets its own, ``"scipy"`` None).
+    def _dae(self) -> dict:
+        """The plant's ODE with the road inside: ``x``, ``p`` (throttle, brake, payload, gear
+        ratio, shift factor, step start time), ``t`` (time in the step) and ``ode``."""
+        x, p, tau = ca.SX.sym("x", 3), ca.SX.sym("p", 6), ca.SX.sym("tau")
+        d = ca.vertcat(self.grade.symbolic(x[0]), self.wind.symbolic(p[5] + tau), p[2])
+        return {"x": x, "p": p, "t": tau, "ode": self.model.ode(x, p[0:2], d, p[3], p[4])}
+
+    @functools.cached_property
+    def rhs(self) -> ca.Function:
+        """``(t, x, p) -> xdot``: the right-hand side of :attr:`_dae`."""
+        dae = self._dae
+        return ca.Function("rhs", [dae["t"], dae["x"], dae["p"]], [dae["ode"]], ["t", "x", "p"], ["xdot"])
+
+    @functools.cached_property
+    def integrator(self) -> ca.Function | None:
+        """The one-step integrator (``"cvodes"`` or ``"rk"``; None for ``"scipy"``), built on first use.
 
         A compiled plant whose functions this process compiled before needs it only for :meth:`step`.
         """
-        opts = {"number_of_finite_elements": self._rk_substeps, "simplify": True}
-        return ca.integrator("plant", "rk", self._rk_dae, 0.0, self.dt, opts)
+        if self.method == "cvodes":
+            return ca.integrator("plant", "cvodes", self._dae, 0.0, self.dt, self._cvodes_options)
+        if self.method == "rk":
+            opts = {"number_of_finite_elements": self._rk_substeps, "simplify": True}
+            return ca.integrator("plant", "rk", self._dae, 0.0, self.dt, opts)
+        return None
 
     @functools.cached_property
     def _rk_step(self) -> ca.Function:
