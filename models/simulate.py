@@ -362,8 +362,7 @@ class Plant:
         """
         controls = np.asarray(controls, dtype=float)
         if self.method == "rk":
-            states = self._rk_steps(x, controls, payload, ratio, shift_factor, times)
-            return states[0] if self.compiled else states
+            return self._rk_steps(x, controls, payload, ratio, shift_factor, times)[0]
         m = len(controls)
         states, i = np.zeros((m, 3)), 0
         while i < m:  # one call per run of steps with unchanged inputs: the solvers restart at input changes
@@ -385,7 +384,9 @@ class Plant:
                 break
         return states[:i]
 
-    def steps_with_outputs(self, x, controls, payload, ratio, shift_factor, times, gear) -> tuple[np.ndarray, np.ndarray]:
+    def steps_with_outputs(
+        self, x, controls, payload, ratio, shift_factor, times, gear
+    ) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`steps`, and every model output at the start of each returned step (compiled ``"rk"`` only).
 
         The compiled steps evaluate the outputs with the state they start from, so that they
@@ -412,7 +413,7 @@ class Plant:
         return states, np.vstack([np.full(len(states), float(gear)), outputs[:, : len(states)]])
 
     def _rk_steps(self, x, controls, payload, ratio, shift_factor, times):
-        """States as :meth:`steps` returns them; compiled, also the outputs but the gear at the steps' starts."""
+        """States as :meth:`steps` returns them, and the outputs but the gear at the steps' starts (compiled only)."""
         m = len(controls)
         held = np.array([payload, ratio, shift_factor])[:, None] * np.ones(m)
         p = np.vstack([controls.T, held, times])
@@ -432,7 +433,7 @@ class Plant:
         if len(bad):
             states = states[: bad[0] + 1]
             states[-1] = np.nan
-        return (states, outputs) if self.compiled else states
+        return states, outputs
 
     def evaluate_outputs(self, xs, us, d, ratios, factors, gears) -> dict[str, np.ndarray]:
         """Every model output at samples (columns) of states, inputs, disturbances and gears."""
@@ -651,7 +652,9 @@ def simulate(
         try:
             times = np.arange(k, k + m) * dt
             if plant.compiled:
-                states, chunk_outputs = plant.steps_with_outputs(x, inputs.controls(k, m), payload, ratio, factor, times, gear)
+                states, chunk_outputs = plant.steps_with_outputs(
+                    x, inputs.controls(k, m), payload, ratio, factor, times, gear
+                )
             else:
                 states = plant.steps(x, inputs.controls(k, m), payload, ratio, factor, times)
         except RuntimeError as exc:

@@ -124,7 +124,8 @@ def test_compiled_steps_give_the_outputs_at_the_start_of_each_step(car):
     starts = np.vstack([x, states[:-1]])
     d = np.vstack([hills(starts[:, 0]), gusts(times), np.full(m, 80.0)])
     vm = Plant(car, 0.01, "rk", hills, gusts)
-    expected = vm.evaluate_outputs(starts.T, controls.T, d, np.full((1, m), 2.1), np.full((1, m), 0.6), np.full((1, m), 3))
+    held = [np.full((1, m), value) for value in (2.1, 0.6, 3)]
+    expected = vm.evaluate_outputs(starts.T, controls.T, d, *held)
     assert outputs.shape == (len(OUTPUT_NAMES), m)
     for row, name in zip(outputs, OUTPUT_NAMES):
         np.testing.assert_allclose(row, expected[name], rtol=1e-13, atol=1e-10, err_msg=name)
