@@ -480,7 +480,8 @@ class Plant:
         clamped, total = self._rk_step(x, p)  # an expanded (SX) function
         d = ca.vertcat(self.grade.symbolic(x[0]), self.wind.symbolic(p[5]), p[2])
         outputs = self.model.outputs(x, p[0:2], d, p[3], p[4], 0.0)[1:]  # the gear is the caller's
-        return ca.Function("plant_step_outputs", [x, p], [clamped, total, ca.vertcat(*outputs)])
+        # the outputs repeat the first RK stage's subexpressions: shared, they cost ~nothing
+        return ca.Function("plant_step_outputs", [x, p], ca.cse([clamped, total, ca.vertcat(*outputs)]))
 
     def _rk_chunk(self, m: int) -> ca.Function:
         if m not in self._chunks:

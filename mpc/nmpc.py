@@ -204,7 +204,8 @@ class SpeedTrackingOCP:
         # In the MX form the derivatives of the interval calls come from the interval's own SX
         # Jacobian times the seeds, not from directional derivatives through the RK4 stages:
         # jac_penalty = 0 always takes that route (the C step's N = 20 median about 15 % lower).
-        derivatives = {"jac_penalty": 0}
+        # cse: the stages and the fuel output repeat subexpressions, evaluated once when shared.
+        derivatives = {"jac_penalty": 0, "cse": True, "der_options": {"cse": True}}
         self.interval = ca.Function(
             "interval", [x, u, d, schedule], [xk, fuel], ["x", "u", "d", "schedule"], ["xf", "fuel_rate"], derivatives
         )
