@@ -317,10 +317,6 @@ class Plant:
             return ca.integrator("plant", "rk", self._dae, 0.0, self.dt, opts)
         return None
 
-    @functools.cached_property
-    def _rk_step(self) -> ca.Function:
-        return self._clamped_rk_step()
-
     def step(self, x, throttle, brake, payload, ratio, shift_factor, t_start) -> np.ndarray:
         """State after one step of ``dt`` from ``x`` with the inputs held."""
         p = [throttle, brake, payload, ratio, shift_factor, t_start]
@@ -465,8 +461,9 @@ class Plant:
         self._chunks = _ThreadCalls(chunks)
         self._outputs = outputs
 
-    def _clamped_rk_step(self) -> ca.Function:
-        """``(x, p) -> (clamped state after one step, sum of the unclamped state)``."""
+    @functools.cached_property
+    def _rk_step(self) -> ca.Function:
+        """``(x, p) -> (clamped state after one step, sum of the unclamped state)``, built on first use."""
         x, p = ca.MX.sym("x", 3), ca.MX.sym("p", 6)
         xf = self.integrator(x0=x, p=p)["xf"]
         v, load = xf[1], xf[2]
