@@ -1,7 +1,7 @@
 """Batch throughput: many vehicles simulated at once with CasADi ``Function.map``.
 
 Each vehicle is the production car with the smooth-gear model
-(:attr:`models.dynamics.VehicleModel.ode_smooth`) integrated by a fixed-step RK4 written in
+(:attr:`speedmpc.models.dynamics.VehicleModel.ode_smooth`) integrated by a fixed-step RK4 written in
 CasADi; a run of ``duration`` seconds is one ``mapaccum`` over the steps, compiled to C
 (CasADi's ``jit`` with the ``shell`` compiler, where a C compiler is found) and mapped over
 the vehicles with ``thread`` parallelisation. The step is the same arithmetic as four
@@ -23,9 +23,9 @@ import time
 import casadi as ca
 import numpy as np
 
-from benchmarks.timing import timing_stats
-from models.compiled import NumpyCall
-from models.dynamics import VehicleModel
+from speedmpc.benchmarks.timing import timing_stats
+from speedmpc.models.compiled import NumpyCall
+from speedmpc.models.dynamics import VehicleModel
 
 JIT_FLAGS = ["-O3", "-march=native", "-fno-semantic-interposition", "-fno-math-errno"]
 """C compiler flags of the jit. The shared object is built with ``-fPIC``, where gcc would

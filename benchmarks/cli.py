@@ -6,10 +6,10 @@ import sys
 import time
 from pathlib import Path
 
+from speedmpc.benchmarks.harness import FULL, QUICK, run_all, write_report
+
 
 def _bench(args) -> int:
-    from benchmarks.harness import FULL, QUICK, run_all, write_report
-
     config = QUICK if args.quick else FULL
     start = time.perf_counter()
     report = run_all(config, progress=lambda message: print(message, file=sys.stderr, flush=True))
@@ -19,7 +19,7 @@ def _bench(args) -> int:
     return 0
 
 
-def add_bench_command(subparsers) -> None:
+def add_command(subparsers) -> None:
     """Add ``bench [--quick] [--out DIR]`` to the ``speedmpc`` sub-command parsers."""
     bench = subparsers.add_parser(
         "bench",

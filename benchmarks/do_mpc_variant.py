@@ -1,6 +1,7 @@
 """The speed-tracking OCP set up in do-mpc, solved with do-mpc's default IPOPT options.
 
-What is identical to :class:`mpc.nmpc.SpeedTrackingOCP`: the one-step map (a ``discrete``
+What is identical to :class:`speedmpc.mpc.controllers.nmpc.controller.SpeedTrackingOCP`: the one-step
+map (a ``discrete``
 do-mpc model whose right-hand side is the OCP's own ``interval`` function, RK4 over the
 sample time of the smooth-gear model anchored at the engaged gear), the horizon, the
 parameters of each solve (shaped reference, grade and wind preview, payload, engaged gear
@@ -25,8 +26,8 @@ import warnings
 import casadi as ca
 import numpy as np
 
-from benchmarks.mpc_step import StepProblem, VariantRun, VariantUnavailable
-from mpc.nmpc import SpeedTrackingOCP
+from speedmpc.benchmarks.step_problem import StepProblem, VariantRun, VariantUnavailable
+from speedmpc.mpc.controllers.nmpc.controller import SpeedTrackingOCP
 
 INSTALL_HINT = "do-mpc is not installed: pip install -e '.[bench]'"
 
@@ -165,7 +166,8 @@ def run_do_mpc(problem: StepProblem) -> VariantRun:
     """Replay ``problem`` with do-mpc; the timed part is ``MPC.make_step`` only.
 
     The shift-schedule throttle follows the previous successful plan shifted by one sample,
-    as in :class:`mpc.nmpc.MPCController`. A failed solve (IPOPT not ``success``) is counted;
+    as in :class:`speedmpc.mpc.controllers.nmpc.controller.MPCController`. A failed solve (IPOPT not
+    ``success``) is counted;
     do-mpc applies its iterate regardless, and that is what is recorded.
     """
     ocp = SpeedTrackingOCP(problem.model, problem.settings)

@@ -1,6 +1,6 @@
 """The generated C controller as an MPC benchmark variant: exported, built, timed in a C loop.
 
-The problem's MPC (with the variant's solver) is exported with :func:`mpc.export_c.export_controller`,
+The problem's MPC (with the variant's solver) is exported with :func:`speedmpc.mpc.codegen.export.export_controller`,
 built with the export's ``Makefile`` (gcc ``-O2 -fno-math-errno -fno-semantic-interposition``) and
 fed the problem's observations by the export's ``speedmpc_replay`` program, which times every
 ``speedmpc_step`` call in C (``clock_gettime``) on one workspace, so warm starts carry over as in a
@@ -16,21 +16,21 @@ from pathlib import Path
 
 import numpy as np
 
-from models.simulate import Profile
-from mpc.c_binding import build_export, replay_in_c
-from mpc.closed_loop import DrivingCase
-from mpc.export_c import export_controller
+from speedmpc.benchmarks.step_problem import VariantRun, VariantUnavailable
+from speedmpc.models.simulate import Profile
+from speedmpc.mpc.codegen.binding import build_export, replay_in_c
+from speedmpc.mpc.codegen.export import export_controller
+from speedmpc.scenarios.case import DrivingCase
 
 
 def run_generated_c(problem, solver: str = "sqp"):
-    """Export, build and replay ``problem`` in C; returns a :class:`benchmarks.mpc_step.VariantRun`.
+    """Export, build and replay ``problem`` in C; returns a :class:`speedmpc.benchmarks.step_problem.VariantRun`.
 
     Raises
     ------
-    benchmarks.mpc_step.VariantUnavailable
+    speedmpc.benchmarks.step_problem.VariantUnavailable
         If gcc or make is missing.
     """
-    from benchmarks.mpc_step import VariantRun, VariantUnavailable
 
     missing = [tool for tool in ("gcc", "make") if shutil.which(tool) is None]
     if missing:

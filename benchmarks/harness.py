@@ -1,10 +1,10 @@
 """All benchmarks against peers in one run: ``bench.json`` and ``bench.md``.
 
-1. MPC step time (:mod:`benchmarks.mpc_step`): do-mpc and the speedmpc solvers on the same
+1. MPC step time (:mod:`speedmpc.benchmarks.mpc_step`): do-mpc and the speedmpc solvers on the same
    problem and observations, at each horizon.
-2. Plant simulation (:mod:`benchmarks.plant_vs_scipy`): ``cvodes`` and ``rk`` against
+2. Plant simulation (:mod:`speedmpc.benchmarks.plant_vs_scipy`): ``cvodes`` and ``rk`` against
    ``solve_ivp`` at equal accuracy, full throttle and a 30-minute drive.
-3. Batch throughput (:mod:`benchmarks.batch`).
+3. Batch throughput (:mod:`speedmpc.benchmarks.batch`).
 
 :data:`FULL` is what ``speedmpc bench`` measures; :data:`QUICK` (``--quick``) is a short
 version for development, in which a missing do-mpc is skipped with the reason instead of
@@ -18,14 +18,14 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from benchmarks import batch, plant_vs_scipy
-from benchmarks.do_mpc_variant import INSTALL_HINT, do_mpc_available
-from benchmarks.machine import machine_description
-from benchmarks.mpc_step import COMMAND_TOLERANCE, REFERENCE_VARIANT, VARIANTS, build_problem, run_variants
-from models.dynamics import build_vehicle
-from models.errors import SpeedmpcError
-from models.vehicle_file import load_vehicle
-from mpc.atomic import write_text
+from speedmpc.benchmarks import batch, plant_vs_scipy
+from speedmpc.benchmarks.do_mpc_variant import INSTALL_HINT, do_mpc_available
+from speedmpc.benchmarks.machine import machine_description
+from speedmpc.benchmarks.mpc_step import COMMAND_TOLERANCE, REFERENCE_VARIANT, VARIANTS, build_problem, run_variants
+from speedmpc.models.dynamics import build_vehicle
+from speedmpc.models.errors import SpeedmpcError
+from speedmpc.models.vehicle_file import load_vehicle
+from speedmpc.mpc.atomic import write_text
 
 GOALS = {
     "mpc_sqp_rti_vs_do_mpc": 10.0,
@@ -242,7 +242,8 @@ def markdown(report: dict) -> str:
     lines += [
         "## 2. Plant simulation vs scipy",
         "",
-        "`models.simulate.simulate` on the production car (dt = 0.01 s, discrete gears), the same chunked driver "
+        "`speedmpc.models.simulate.simulate` on the production car (dt = 0.01 s, discrete gears), the same chunked "
+        "driver "
         "for every method: many steps per integrator call with the gear held, the gearbox replayed over the states "
         "in Python, a new call from the first step where it shifts. `rk` (CasADi RK4, substeps per step) takes a "
         "chunk in one call of a `mapaccum`; the adaptive methods restart where the inputs change, with one call "

@@ -1,7 +1,7 @@
 """MPC step time: every solver on the same problem, fed the same observations.
 
-The problem is the project's car speed-tracking OCP (:class:`mpc.nmpc.SpeedTrackingOCP`,
-default :class:`mpc.nmpc.MPCSettings` except the horizon) on a closed loop of reference
+The problem is the project's car speed-tracking OCP (:class:`speedmpc.mpc.controllers.nmpc.controller.SpeedTrackingOCP`,
+default :class:`speedmpc.mpc.controllers.nmpc.controller.MPCSettings` except the horizon) on a closed loop of reference
 steps. A *reference variant* (speedmpc IPOPT) drives the plant once and every observation
 it saw is recorded; then every variant is replayed open loop on that observation sequence
 (:func:`run_variants`), so that each solves exactly the problems the others solve, and its
@@ -18,19 +18,21 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 
-from benchmarks.timing import timing_stats
-from models.constants import KMH
-from models.dynamics import VehicleModel
-from models.simulate import Profile
-from mpc.closed_loop import DrivingCase, run_closed_loop
-from mpc.controller import Command, Controller, Observation
-from mpc.nmpc import MPCController, MPCSettings
-from mpc.pi import PISettings
-from mpc.pi_tuning import tune_pi
+from speedmpc.benchmarks.do_mpc_variant import run_do_mpc
+from speedmpc.benchmarks.generated_c_variant import run_generated_c
+from speedmpc.benchmarks.step_problem import StepProblem, VariantRun, VariantUnavailable
+from speedmpc.benchmarks.timing import timing_stats
+from speedmpc.models.constants import KMH
+from speedmpc.models.dynamics import VehicleModel
+from speedmpc.models.simulate import Profile
+from speedmpc.mpc.controllers.base import Command, Controller, Observation
+from speedmpc.mpc.controllers.nmpc.controller import MPCController, MPCSettings
+from speedmpc.mpc.controllers.pi.tuning import tune_pi
+from speedmpc.mpc.simulation.closed_loop import run_closed_loop
+from speedmpc.scenarios.case import DrivingCase
 
 BASELINE_VARIANT = "do_mpc"
 """The variant speed-ups are measured against; it is run first and again after all others."""
@@ -42,61 +44,6 @@ applied command and the reference variant's, at any step where both solved, for 
 to count as giving the same answer."""
 STEPS_CASE = ((0.0, 80.0), (10.0, 100.0), (40.0, 70.0), (70.0, 90.0))
 """Reference steps ``(time s, speed km/h)`` of the benchmark drive (the car_steps scenario)."""
-
-
-@dataclass(frozen=True)
-class StepProblem:
-    """One MPC benchmark problem: the OCP set-up and the observations every variant is fed.
-
-    Attributes
-    ----------
-    model : VehicleModel
-    settings : MPCSettings
-        Horizon, weights and constraints; ``solver`` is each variant's own choice.
-    fallback : PISettings
-        The PI fallback of the speedmpc controllers.
-    observations : tuple of Observation
-        The recorded observations, one per sample.
-    reference_commands : numpy.ndarray
-        ``(steps, 2)`` throttle and brake the reference variant applied.
-    """
-
-    model: VehicleModel
-    settings: MPCSettings
-    fallback: PISettings
-    observations: tuple[Observation, ...]
-    reference_commands: np.ndarray
-
-    @property
-    def steps(self) -> int:
-        """Number of samples (MPC steps) in the replay."""
-        return len(self.observations)
-
-
-@dataclass
-class VariantRun:
-    """What one variant did on a :class:`StepProblem`.
-
-    Attributes
-    ----------
-    solve_times : numpy.ndarray
-        Wall time of each step [s].
-    commands : numpy.ndarray
-        ``(steps, 2)`` applied throttle and brake.
-    failed : numpy.ndarray
-        Boolean per step: the solver did not return a usable solution.
-    note : str
-        How the variant was timed or set up, for the report.
-    """
-
-    solve_times: np.ndarray
-    commands: np.ndarray
-    failed: np.ndarray
-    note: str = ""
-
-
-class VariantUnavailable(RuntimeError):
-    """A variant cannot run on this machine (e.g. an optional package is missing); the message says why."""
 
 
 class RecordingController(Controller):
@@ -156,7 +103,9 @@ def build_problem(model: VehicleModel, horizon: int, duration: float) -> StepPro
 
 
 def speedmpc_variant(solver: str, symbolic: str = "SX") -> Callable[[StepProblem], VariantRun]:
-    """A variant running :class:`mpc.nmpc.MPCController` with ``solver``, timing each ``step`` call.
+    """A variant running :class:`~speedmpc.mpc.controllers.nmpc.controller.MPCController` with ``solver``.
+
+    Each ``step`` call is timed.
 
     The time includes everything the controller does per sample (reference shaping,
     parameters, warm start, the solve, status and bound checks). ``symbolic="MX"`` is the
@@ -180,22 +129,13 @@ def speedmpc_variant(solver: str, symbolic: str = "SX") -> Callable[[StepProblem
     return run
 
 
-def do_mpc_variant(problem: StepProblem) -> VariantRun:
-    """do-mpc with its default IPOPT set-up (see :mod:`benchmarks.do_mpc_variant`)."""
-    from benchmarks.do_mpc_variant import run_do_mpc
-
-    return run_do_mpc(problem)
-
-
 def generated_c_variant(problem: StepProblem) -> VariantRun:
-    """The generated C SQP controller timed in a C loop (see :mod:`benchmarks.generated_c_variant`)."""
-    from benchmarks.generated_c_variant import run_generated_c
-
+    """The generated C SQP controller timed in a C loop (see :mod:`speedmpc.benchmarks.generated_c_variant`)."""
     return run_generated_c(problem, "sqp")
 
 
 VARIANTS: dict[str, Callable[[StepProblem], VariantRun]] = {
-    "do_mpc": do_mpc_variant,
+    "do_mpc": run_do_mpc,
     "speedmpc_ipopt": speedmpc_variant("ipopt"),
     "speedmpc_sqp": speedmpc_variant("sqp"),
     "speedmpc_rti": speedmpc_variant("rti"),

@@ -1,6 +1,6 @@
 """Plant simulation: CasADi ``cvodes`` and ``rk`` against ``scipy.integrate.solve_ivp``.
 
-Two runs of the production car through :func:`models.simulate.simulate` (dt = 0.01 s,
+Two runs of the production car through :func:`speedmpc.models.simulate.simulate` (dt = 0.01 s,
 discrete gears), the same chunked driver for every method: many steps per integrator call
 with the gear held, the gearbox replayed over the states in Python, a new call from the
 first step where it shifts. ``rk`` takes a chunk in one call of a CasADi ``mapaccum``.
@@ -14,7 +14,7 @@ steps with unchanged inputs and gear, ``t_eval`` on the step grid, instead of on
   closed loop over the NEDC repeated to 1800 s, replayed open loop.
 
 ``rk_compiled`` is ``rk`` with its steps and outputs compiled to C by the system compiler
-(:mod:`models.compiled`); the compiled library is cached on disk, so only a first run on a
+(:mod:`speedmpc.models.compiled`); the compiled library is cached on disk, so only a first run on a
 machine compiles.
 
 Accuracy is the largest speed error against a very tight reference (``solve_ivp`` DOP853 at
@@ -34,17 +34,18 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.machine import machine_description
-from benchmarks.timing import timing_stats
-from models.constants import KMH
-from models.dynamics import build_vehicle
-from models.simulate import Profile, simulate
-from models.vehicle_file import load_vehicle
-from mpc.atomic import write_text
-from mpc.closed_loop import DrivingCase, run_closed_loop
-from mpc.pi import PIController
-from mpc.pi_tuning import tune_pi
-from scenarios.cycles import nedc
+from speedmpc.benchmarks.machine import machine_description
+from speedmpc.benchmarks.timing import timing_stats
+from speedmpc.models.constants import KMH
+from speedmpc.models.dynamics import build_vehicle
+from speedmpc.models.simulate import Profile, simulate
+from speedmpc.models.vehicle_file import load_vehicle
+from speedmpc.mpc.atomic import write_text
+from speedmpc.mpc.controllers.pi.controller import PIController
+from speedmpc.mpc.controllers.pi.tuning import tune_pi
+from speedmpc.mpc.simulation.closed_loop import run_closed_loop
+from speedmpc.scenarios.case import DrivingCase
+from speedmpc.scenarios.cycles import nedc
 
 SETTINGS = {
     "rk": [{"rk_substeps": n} for n in (1, 2, 4, 8, 16)],
@@ -61,7 +62,7 @@ CYCLE_SAMPLE_TIME = 0.2
 
 
 VARIANT_METHODS = {"rk": "rk", "rk_compiled": "rk", "cvodes": "cvodes", "scipy": "scipy"}
-"""The :func:`models.simulate.simulate` method of each variant (``rk_compiled``: ``rk`` with ``compiled=True``)."""
+"""The :func:`speedmpc.models.simulate.simulate` method of each variant (``rk_compiled``: ``rk``, compiled)."""
 
 
 def _run(model, duration, variant, settings, inputs):
@@ -71,7 +72,7 @@ def _run(model, duration, variant, settings, inputs):
 
 
 def full_throttle_inputs() -> dict:
-    """Keyword arguments of :func:`models.simulate.simulate` for the 0-to-top-speed run."""
+    """Keyword arguments of :func:`speedmpc.models.simulate.simulate` for the 0-to-top-speed run."""
     return {"throttle": 1.0, "load0": 0.0}
 
 

@@ -2,17 +2,17 @@
 
 Typical use::
 
-    from models import load_vehicle, build_vehicle, simulate
+    from speedmpc.models import load_vehicle, build_vehicle, simulate
     model = build_vehicle(load_vehicle("car"))
     run = simulate(model, 30.0, throttle=1.0, load0=0.0)
     run.time_to_speed(100 / 3.6)
 """
 
-from models.dynamics import VehicleModel, build_vehicle
-from models.errors import SpeedmpcError, VehicleFileError
-from models.params import VehicleParams
-from models.simulate import Profile, SimulationResult, simulate
-from models.vehicle_file import bundled_vehicle_names, load_vehicle
+from speedmpc.models.dynamics import VehicleModel, build_vehicle
+from speedmpc.models.errors import SpeedmpcError, VehicleFileError
+from speedmpc.models.params import VehicleParams
+from speedmpc.models.simulate import Profile, SimulationResult, simulate
+from speedmpc.models.vehicle_file import bundled_vehicle_names, load_vehicle
 
 __all__ = [
     "Profile",

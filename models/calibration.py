@@ -14,10 +14,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import minimize
 
-from models.dynamics import build_vehicle
-from models.errors import SpeedmpcError
-from models.params import VehicleParams
-from models.validation import REFERENCES, Reference, ValidationRow, validate_vehicle
+from speedmpc.models.dynamics import build_vehicle
+from speedmpc.models.errors import SpeedmpcError
+from speedmpc.models.params import VehicleParams
+from speedmpc.models.validation import REFERENCES, Reference, ValidationRow, validate_vehicle
 
 
 @dataclass(frozen=True)

@@ -21,6 +21,8 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from speedmpc.models.errors import CompileError
+
 FLAGS = ("-O3", "-fPIC", "-shared", "-fno-math-errno")
 """C compiler flags of the shared library."""
 CACHE_ENV = "SPEEDMPC_CACHE"
@@ -28,10 +30,6 @@ CACHE_ENV = "SPEEDMPC_CACHE"
 
 _loaded: dict[tuple[str, str], ca.Function] = {}
 """Functions already loaded in this process, by library path and function name."""
-
-
-class CompileError(RuntimeError):
-    """No C compiler was found, or it failed on the generated code."""
 
 
 def cache_folder() -> Path:

@@ -43,11 +43,11 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from models.constants import AIR_DENSITY, GRAVITY
-from models.gears import smooth_gear
-from models.params import VehicleParams
-from models.smooth_curve import SmoothCurve, fit_smooth_curve
-from models.smoothing import positive_part, smooth_max_and_step, smooth_min, smooth_step
+from speedmpc.models.constants import AIR_DENSITY, GRAVITY
+from speedmpc.models.gears import smooth_gear
+from speedmpc.models.params import VehicleParams
+from speedmpc.models.smooth_curve import SmoothCurve, fit_smooth_curve
+from speedmpc.models.smoothing import positive_part, smooth_max_and_step, smooth_min, smooth_step
 
 STATE_NAMES = ("s", "v", "load")
 INPUT_NAMES = ("throttle", "brake")

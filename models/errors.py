@@ -50,8 +50,5 @@ class VehicleFileError(InputFileError):
         super().__init__(path, field, value, allowed, kind="vehicle file")
 
 
-class ScenarioFileError(InputFileError):
-    """A scenario or study file is malformed or inconsistent."""
-
-    def __init__(self, path, field: str, value, allowed: str):
-        super().__init__(path, field, value, allowed, kind="scenario file")
+class CompileError(SpeedmpcError, RuntimeError):
+    """No C compiler was found, or it failed on the generated code."""

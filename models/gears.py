@@ -26,8 +26,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from models.params import VehicleParams
-from models.smoothing import smooth_step
+from speedmpc.models.params import VehicleParams
+from speedmpc.models.smoothing import smooth_step
 
 UPSHIFT_RESERVE = 1.3
 """Power reserve the next gear must offer before the gearbox upshifts (anti-hunting)."""

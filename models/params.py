@@ -1,8 +1,8 @@
 """Vehicle parameters: frozen, SI-unit dataclasses grouped by physical concept.
 
-These objects are built by :func:`models.vehicle_file.load_vehicle` from a vehicle file,
+These objects are built by :func:`speedmpc.models.vehicle_file.load_vehicle` from a vehicle file,
 which validates every field and the cross-field rules
-(:func:`models.vehicle_file.consistency_problem`).
+(:func:`speedmpc.models.vehicle_file.consistency_problem`).
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ to ``[0, 1]``. Three integrators share that grid:
   independent reference in tests and benchmarks.
 
 ``compiled=True`` evaluates the ``"rk"`` steps and the model outputs as C built by the system
-compiler (:mod:`models.compiled`) instead of in CasADi's virtual machine, several times
+compiler (:mod:`speedmpc.models.compiled`) instead of in CasADi's virtual machine, several times
 faster, after a one-time compile per vehicle and road that is cached on disk. The states are
 the same numbers; the outputs come from the compiled steps (each step also evaluates them at
 the state it starts from, with the road profiles inside) and equal the virtual machine's to
@@ -26,7 +26,7 @@ as output grid; ``scipy``: ``solve_ivp`` with ``t_eval`` on the step grid). The 
 then replayed over the chunk's states step by step; at the first step where it changes gear
 or shift factor (or the stop condition is met, or a state is not finite) the states after
 it are dropped and the next chunk starts there, long enough to reach the first step at which
-the gearbox may change again (:meth:`models.gears.Gearbox.quiet_steps`). The result is that
+the gearbox may change again (:meth:`speedmpc.models.gears.Gearbox.quiet_steps`). The result is that
 of one integrator call per step: the same gears, and for ``rk`` the same states to rounding;
 ``cvodes`` and ``scipy`` do not restart at every step, so they agree with a per-step run to
 their tolerance.
@@ -45,9 +45,9 @@ import casadi as ca
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from models.compiled import NumpyCall, compile_functions
-from models.dynamics import OUTPUT_NAMES, VehicleModel
-from models.gears import Gearbox, schedule_gear
+from speedmpc.models.compiled import NumpyCall, compile_functions
+from speedmpc.models.dynamics import OUTPUT_NAMES, VehicleModel
+from speedmpc.models.gears import Gearbox, schedule_gear
 
 METHODS = ("cvodes", "rk", "scipy")
 FIRST_CHUNK = 16
@@ -107,7 +107,7 @@ class SimulationResult:
     t, s, v, load, throttle, brake, gear : numpy.ndarray
         Time [s], position [m], speed [m/s], engine load [-], inputs [-], engaged gear.
     outputs : dict of numpy.ndarray
-        Every model output of :data:`models.dynamics.OUTPUT_NAMES` at the samples.
+        Every model output of :data:`speedmpc.models.dynamics.OUTPUT_NAMES` at the samples.
     success : bool
     status : str
         ``"finished"``, ``"stopped"`` (the stop condition was met) or ``"failed"``.
@@ -255,7 +255,7 @@ class Plant:
         Relative and absolute tolerance for ``"cvodes"`` and ``"scipy"``.
     compiled : bool
         For ``"rk"``: evaluate the steps and the model outputs as C compiled by the system
-        compiler (:mod:`models.compiled`, cached on disk) instead of CasADi's virtual machine.
+        compiler (:mod:`speedmpc.models.compiled`, cached on disk) instead of CasADi's virtual machine.
         The states are the same numbers, the outputs the same to rounding; the first use of a
         vehicle and road on a machine compiles (a few seconds).
     """
@@ -401,7 +401,7 @@ class Plant:
             As :meth:`steps` returns them, ``(m', 3)``.
         outputs : numpy.ndarray
             ``(len(OUTPUT_NAMES), m')``: the outputs at the start of each of those steps, in
-            the order of :data:`models.dynamics.OUTPUT_NAMES`.
+            the order of :data:`speedmpc.models.dynamics.OUTPUT_NAMES`.
         """
         if not self.compiled:
             raise ValueError("Plant.steps_with_outputs: needs a compiled plant (method 'rk', compiled=True)")
@@ -512,7 +512,7 @@ _THREAD = threading.local()
 
 
 def _thread_call(function: ca.Function) -> NumpyCall:
-    """This thread's :class:`models.compiled.NumpyCall` of a compiled function, made on first use.
+    """This thread's :class:`speedmpc.models.compiled.NumpyCall` of a compiled function, made on first use.
 
     Its buffers serve every plant of the thread (a call fills them and returns new arrays), so
     that a new plant does not set up buffers again; threads do not share them.

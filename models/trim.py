@@ -11,8 +11,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import brentq
 
-from models.dynamics import VehicleModel
-from models.gears import gearbox_input_speed, schedule_gear, shift_speeds
+from speedmpc.models.dynamics import VehicleModel
+from speedmpc.models.gears import gearbox_input_speed, schedule_gear, shift_speeds
 
 
 @dataclass(frozen=True)

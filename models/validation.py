@@ -11,10 +11,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from models.constants import KMH
-from models.dynamics import VehicleModel
-from models.simulate import SimulationResult, simulate
-from models.trim import cruise_point, top_speed
+from speedmpc.models.constants import KMH
+from speedmpc.models.dynamics import VehicleModel
+from speedmpc.models.simulate import SimulationResult, simulate
+from speedmpc.models.trim import cruise_point, top_speed
 
 RANGED_THROTTLE = 0.8
 """Throttle of the thesis's ranged runs (thesis §4.3)."""
@@ -112,7 +112,7 @@ def _range_of(figure: str) -> tuple[float, float]:
 def ranged_run(model: VehicleModel, v_from: float, v_to: float, method: str = "rk") -> SimulationResult:
     """80 % throttle from a settled cruise at ``v_from`` until ``v_to`` [m/s].
 
-    The cruise gear and load come from :func:`models.trim.cruise_point`; from there the
+    The cruise gear and load come from :func:`speedmpc.models.trim.cruise_point`; from there the
     shift schedule decides any kick-down. A start from standstill uses the start gear.
     """
     if v_from > 0:

@@ -11,7 +11,7 @@ an assumption, a reconstruction or a calibration (then ``range`` gives the docum
 physical range it was calibrated within). Text fields (``driven_axle``, ``device``)
 carry ``value``, ``basis`` and ``source`` too.
 
-All problems raise :class:`models.errors.VehicleFileError` naming the file, the field,
+All problems raise :class:`speedmpc.models.errors.VehicleFileError` naming the file, the field,
 the value and what is allowed.
 """
 
@@ -24,9 +24,9 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
-from models.constants import RPM
-from models.errors import InputFileError, VehicleFileError
-from models.params import (
+from speedmpc.models.constants import RPM
+from speedmpc.models.errors import InputFileError, VehicleFileError
+from speedmpc.models.params import (
     Body,
     Brakes,
     Driveline,
@@ -185,7 +185,7 @@ _CALIBRATION_KEYS = {"fitted_figures", "command"}
 
 def bundled_vehicle_names() -> list[str]:
     """Names of the vehicle files shipped with speedmpc (file stem without ``.toml``)."""
-    folder = resources.files("models") / "vehicles"
+    folder = resources.files("speedmpc.models") / "vehicles"
     return sorted(p.name[: -len(".toml")] for p in folder.iterdir() if p.name.endswith(".toml"))
 
 
@@ -200,7 +200,7 @@ def bundled_vehicle_path(name: str) -> Path:
     names = bundled_vehicle_names()
     if name not in names:
         raise VehicleFileError(name, "", name, f"no bundled vehicle of that name; choose one of {names}")
-    return Path(str(resources.files("models") / "vehicles" / f"{name}.toml"))
+    return Path(str(resources.files("speedmpc.models") / "vehicles" / f"{name}.toml"))
 
 
 def load_vehicle(name_or_path: str | Path) -> VehicleParams:

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from models.constants import KMH
-from models.errors import InputFileError
+from speedmpc.models.constants import KMH
+from speedmpc.models.errors import InputFileError
 
 ECE15 = (
     (0, 0),

@@ -28,7 +28,7 @@ Example::
 
 Controller tables are passed to the controllers, which check their own keys (this package
 knows the vehicle, not the controllers). Every problem raises
-:class:`models.errors.ScenarioFileError` naming the file, the field, the value and what
+:class:`speedmpc.scenarios.errors.ScenarioFileError` naming the file, the field, the value and what
 is allowed.
 """
 
@@ -41,12 +41,14 @@ from pathlib import Path
 
 import numpy as np
 
-from models.constants import KMH
-from models.errors import ScenarioFileError, VehicleFileError
-from models.params import VehicleParams
-from models.simulate import Profile
-from models.vehicle_file import bundled_vehicle_names, load_vehicle, read_toml
-from scenarios.cycles import WLTC_CLASSES, Cycle, load_cycle_csv, nedc, wltc
+from speedmpc.models.constants import KMH
+from speedmpc.models.errors import VehicleFileError
+from speedmpc.models.params import VehicleParams
+from speedmpc.models.simulate import Profile
+from speedmpc.models.vehicle_file import bundled_vehicle_names, load_vehicle, read_toml
+from speedmpc.scenarios.case import ComfortLimits, DrivingCase
+from speedmpc.scenarios.cycles import WLTC_CLASSES, Cycle, load_cycle_csv, nedc, wltc
+from speedmpc.scenarios.errors import ScenarioFileError
 
 KINDS = ("closed_loop", "open_loop")
 CONTROLLERS = ("mpc", "pi", "lpf")
@@ -105,7 +107,7 @@ class Scenario:
     grade: Profile
     wind: Profile
     speed_limit: Profile | None
-    comfort: tuple[float, float, float]
+    comfort: ComfortLimits
     controllers: dict[str, dict]
     open_loop: OpenLoopRuns | None
     raw: dict = field(default_factory=dict, repr=False, compare=False)
@@ -115,10 +117,25 @@ class Scenario:
         """Whether the vehicle counts as a truck (for default comfort limits)."""
         return self.vehicle.body.mass > HEAVY_VEHICLE_MASS
 
+    def driving_case(self) -> DrivingCase:
+        """The closed-loop case of this scenario (what every controller drives through)."""
+        return DrivingCase(
+            duration=self.duration,
+            speed_ref=self.speed_ref,
+            grade=self.grade,
+            wind=self.wind,
+            payload=self.payload,
+            speed0=self.speed0,
+            position0=self.position0,
+            comfort=self.comfort,
+            speed_limit=self.speed_limit,
+            ref_by_position=self.ref_by_position,
+        )
+
 
 def bundled_scenario_names() -> list[str]:
     """Names of the scenario files shipped with speedmpc."""
-    folder = resources.files("scenarios") / "files"
+    folder = resources.files("speedmpc.scenarios") / "files"
     return sorted(p.name[: -len(".toml")] for p in folder.iterdir() if p.name.endswith(".toml"))
 
 
@@ -142,14 +159,14 @@ def bundled_or_given_path(name_or_path: str | Path, folder: str, error_cls, kind
     folder : str
         Folder of the bundled files inside the ``scenarios`` package.
     error_cls : type
-        :class:`models.errors.InputFileError` subclass raised for an unknown name.
+        :class:`speedmpc.models.errors.InputFileError` subclass raised for an unknown name.
     kind : str
         What the files are, for the error message.
     """
     text = str(name_or_path)
     if text.endswith(".toml") or "/" in text or Path(text).exists():
         return Path(text)
-    bundled = resources.files("scenarios") / folder
+    bundled = resources.files("speedmpc.scenarios") / folder
     names = sorted(p.name[: -len(".toml")] for p in bundled.iterdir() if p.name.endswith(".toml"))
     if text not in names:
         raise error_cls(text, "", text, f"no bundled {kind} of that name; choose one of {names}")
@@ -394,10 +411,12 @@ def parse_scenario(raw: dict, path: str | Path = "<memory>") -> Scenario:
 
     heavy = vehicle.body.mass > HEAVY_VEHICLE_MASS
     comfort_table = r.table(raw, "comfort", {"accel", "decel", "jerk"})
-    defaults = (1.3, 4.0, 1.0) if heavy else (2.6, 4.5, 2.0)
-    comfort = tuple(
-        r.number(comfort_table, f"comfort.{k}", d, low=0.0, high=15.0, low_open=True)
-        for k, d in zip(("accel", "decel", "jerk"), defaults)
+    defaults = ComfortLimits.truck() if heavy else ComfortLimits.car()
+    comfort = ComfortLimits(
+        *(
+            r.number(comfort_table, f"comfort.{k}", getattr(defaults, k), low=0.0, high=15.0, low_open=True)
+            for k in ("accel", "decel", "jerk")
+        )
     )
 
     controllers_table = r.table(raw, "controllers", set(CONTROLLERS), required=kind == "closed_loop")

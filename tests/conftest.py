@@ -1,13 +1,13 @@
 """Shared fixtures: bundled vehicles are loaded and built once per test session.
 
-Compiled functions (:mod:`models.compiled`) go to a cache folder of the session, not the user's.
+Compiled functions (:mod:`speedmpc.models.compiled`) go to a cache folder of the session, not the user's.
 """
 
 import pytest
 
-from models.compiled import CACHE_ENV
-from models.dynamics import build_vehicle
-from models.vehicle_file import load_vehicle
+from speedmpc.models.compiled import CACHE_ENV
+from speedmpc.models.dynamics import build_vehicle
+from speedmpc.models.vehicle_file import load_vehicle
 
 
 @pytest.fixture(scope="session", autouse=True)

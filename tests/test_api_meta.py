@@ -6,19 +6,17 @@ import pkgutil
 
 import pytest
 
-import benchmarks
-import models
-import mpc
-import scenarios
-from models.simulate import simulate
-from mpc.controller import ComfortLimits
-from mpc.nmpc import MPCSettings
-from mpc.pi import PISettings
+from speedmpc import benchmarks, models, mpc, scenarios
+from speedmpc.models.simulate import simulate
+from speedmpc.mpc.controllers.nmpc.controller import MPCSettings
+from speedmpc.mpc.controllers.pi.controller import PISettings
+from speedmpc.scenarios.case import ComfortLimits
 
 MODULES = [
-    importlib.import_module(f"{package.__name__}.{info.name}")
+    importlib.import_module(info.name)
     for package in (models, mpc, scenarios, benchmarks)
-    for info in pkgutil.iter_modules(package.__path__)
+    for info in pkgutil.walk_packages(package.__path__, prefix=f"{package.__name__}.")
+    if not info.name.endswith(".__main__")
 ]
 
 

@@ -6,18 +6,12 @@ import sys
 import numpy as np
 import pytest
 
-from benchmarks import batch
-from benchmarks.harness import BenchConfig, markdown, run_all, write_report
-from benchmarks.mpc_step import (
-    COMMAND_TOLERANCE,
-    VARIANTS,
-    VariantRun,
-    build_problem,
-    register_variant,
-    run_variants,
-)
-from benchmarks.plant_vs_scipy import run
-from mpc.cli import main
+from speedmpc.benchmarks import batch
+from speedmpc.benchmarks.harness import BenchConfig, markdown, run_all, write_report
+from speedmpc.benchmarks.mpc_step import COMMAND_TOLERANCE, VARIANTS, build_problem, register_variant, run_variants
+from speedmpc.benchmarks.plant_vs_scipy import run
+from speedmpc.benchmarks.step_problem import VariantRun
+from speedmpc.mpc.cli import main
 
 SMOKE = BenchConfig("smoke", horizons=(20,), mpc_duration=2.0, full_throttle_s=1.0, drive_cycle_s=2.0,
                     plant_repeats=1, plant_target=1e-5, vehicles=8, batch_s=2.0, batch_repeats=1,

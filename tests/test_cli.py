@@ -5,7 +5,7 @@ import sys
 
 import pytest
 
-from mpc.cli import main
+from speedmpc.mpc.cli import main
 
 
 def test_bad_vehicle_file_gives_one_line_and_status_2(tmp_path, capsys):
@@ -32,5 +32,6 @@ def test_calibrate_refuses_what_it_cannot_do(params, fit, message, capsys):
 
 
 def test_console_entry_point_runs_help():
-    done = subprocess.run([sys.executable, "-m", "mpc.cli", "--help"], capture_output=True, text=True, check=False)
+    command = [sys.executable, "-m", "speedmpc.mpc.cli", "--help"]
+    done = subprocess.run(command, capture_output=True, text=True, check=False)
     assert done.returncode == 0 and "validate" in done.stdout and "calibrate" in done.stdout

@@ -10,14 +10,15 @@ from pathlib import Path
 import matplotlib.figure
 import pytest
 
-from models.vehicle_file import bundled_vehicle_names
-from mpc.atomic import atomic_path, save_figure, write_text
-from mpc.cli import ProgressBar, main
-from mpc.closed_loop import SERIES
-from mpc.metrics import METRIC_NAMES
-from mpc.report import write_compare
-from mpc.study import run_scenario
-from scenarios.scenario import bundled_scenario_names, dumps, load_scenario
+from speedmpc.models.vehicle_file import bundled_vehicle_names
+from speedmpc.mpc.atomic import atomic_path, save_figure, write_text
+from speedmpc.mpc.cli import main
+from speedmpc.mpc.cli.progress import ProgressBar
+from speedmpc.mpc.reporting.runs import write_compare
+from speedmpc.mpc.simulation.closed_loop import SERIES
+from speedmpc.mpc.simulation.metrics import METRIC_NAMES
+from speedmpc.mpc.simulation.scenario_run import run_scenario
+from speedmpc.scenarios.scenario import bundled_scenario_names, dumps, load_scenario
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 PNG_END = b"IEND\xaeB`\x82"
@@ -27,7 +28,7 @@ RUN_FILES = {"mpc.csv", "pi.csv", "lpf.csv", "metrics.csv", "metrics.json", "sum
 
 def _short_scenario(folder: Path, name: str, duration: float = 3.0) -> Path:
     """A copy of a bundled scenario cut to ``duration`` seconds, as a file in ``folder``."""
-    text = (resources.files("scenarios") / "files" / f"{name}.toml").read_text(encoding="utf-8")
+    text = (resources.files("speedmpc.scenarios") / "files" / f"{name}.toml").read_text(encoding="utf-8")
     raw = tomllib.loads(text)
     raw["duration"] = duration
     path = folder / f"short_{name}.toml"

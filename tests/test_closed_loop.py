@@ -6,14 +6,15 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from models.constants import AIR_DENSITY, GRAVITY
-from models.simulate import Profile
-from models.trim import acceleration, cruise_point
-from mpc.closed_loop import SERIES, DrivingCase, run_closed_loop
-from mpc.controller import Command, Controller
-from mpc.metrics import METRIC_NAMES
-from mpc.pi import PIController
-from mpc.pi_tuning import tune_pi
+from speedmpc.models.constants import AIR_DENSITY, GRAVITY
+from speedmpc.models.simulate import Profile
+from speedmpc.models.trim import acceleration, cruise_point
+from speedmpc.mpc.controllers.base import Command, Controller
+from speedmpc.mpc.controllers.pi.controller import PIController
+from speedmpc.mpc.controllers.pi.tuning import tune_pi
+from speedmpc.mpc.simulation.closed_loop import SERIES, run_closed_loop
+from speedmpc.mpc.simulation.metrics import METRIC_NAMES
+from speedmpc.scenarios.case import DrivingCase
 
 pytestmark = [
     pytest.mark.filterwarnings("ignore:stability_margins:UserWarning"),
@@ -238,8 +239,8 @@ def test_controller_receives_the_case_preview(car):
 
 
 def test_run_starts_at_the_initial_position(car):
-    from models.lpf import SumoCC
-    from mpc.lpf_baseline import run_lpf
+    from speedmpc.mpc.controllers.lpf.costing import run_lpf
+    from speedmpc.mpc.controllers.lpf.laws import SumoCC
 
     grade = Profile((0.0, 400.0, 410.0), (0.0, 0.0, math.atan(0.04)))
     case = DrivingCase(duration=2.0, speed_ref=Profile.constant(20.0), grade=grade, speed0=20.0, position0=500.0)

@@ -5,11 +5,12 @@ import math
 import numpy as np
 import pytest
 
-from models.gears import Gearbox
-from models.simulate import Plant, Profile
-from mpc.closed_loop import PLANT_DT, ClosedLoop, DrivingCase, initial_state, run_closed_loop
-from mpc.pi import PIController
-from mpc.pi_tuning import tune_pi
+from speedmpc.models.gears import Gearbox
+from speedmpc.models.simulate import Plant, Profile
+from speedmpc.mpc.controllers.pi.controller import PIController
+from speedmpc.mpc.controllers.pi.tuning import tune_pi
+from speedmpc.mpc.simulation.closed_loop import PLANT_DT, ClosedLoop, initial_state, run_closed_loop
+from speedmpc.scenarios.case import DrivingCase
 
 pytestmark = [
     pytest.mark.filterwarnings("ignore:stability_margins:UserWarning"),

@@ -1,13 +1,14 @@
-"""Functions compiled to C (models.compiled) and the compiled plant: the same numbers as CasADi's VM."""
+"""Functions compiled to C (speedmpc.models.compiled) and the compiled plant: the same numbers as CasADi's VM."""
 
 import casadi as ca
 import numpy as np
 import pytest
 
-from models import compiled
-from models.compiled import CompileError, NumpyCall, compile_functions
-from models.dynamics import OUTPUT_NAMES
-from models.simulate import Plant, Profile, simulate
+from speedmpc.models import compiled
+from speedmpc.models.compiled import NumpyCall, compile_functions
+from speedmpc.models.dynamics import OUTPUT_NAMES
+from speedmpc.models.errors import CompileError
+from speedmpc.models.simulate import Plant, Profile, simulate
 
 
 def _pair():

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from models.constants import AIR_DENSITY, GRAVITY, KMH
-from models.simulate import Profile, simulate
-from models.trim import cruise_point
+from speedmpc.models.constants import AIR_DENSITY, GRAVITY, KMH
+from speedmpc.models.simulate import Profile, simulate
+from speedmpc.models.trim import cruise_point
 
 
 def road_load(params, v, grade=0.0, headwind=0.0, payload=0.0):

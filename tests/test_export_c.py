@@ -14,15 +14,16 @@ import subprocess
 import numpy as np
 import pytest
 
-from models import build_vehicle
-from models.errors import ScenarioFileError
-from mpc import nmpc
-from mpc.c_binding import STATUS_NAMES, ExportedMPCController, ExportedPlant, build_export, replay_in_c
-from mpc.closed_loop import PLANT_DT, DrivingCase, initial_state, run_closed_loop
-from mpc.controller import Observation, Preview
-from mpc.export_c import export_c
-from mpc.study import driving_case, mpc_settings
-from scenarios.scenario import load_scenario, parse_scenario
+from speedmpc.models import build_vehicle
+from speedmpc.mpc.codegen.binding import STATUS_NAMES, ExportedMPCController, ExportedPlant, build_export, replay_in_c
+from speedmpc.mpc.codegen.export import export_c
+from speedmpc.mpc.controllers.base import Observation
+from speedmpc.mpc.controllers.nmpc import controller as nmpc
+from speedmpc.mpc.controllers.registry import mpc_settings
+from speedmpc.mpc.simulation.closed_loop import PLANT_DT, initial_state, run_closed_loop
+from speedmpc.scenarios.case import DrivingCase, Preview
+from speedmpc.scenarios.errors import ScenarioFileError
+from speedmpc.scenarios.scenario import load_scenario, parse_scenario
 
 SCENARIO = "car_steps_hill"
 
@@ -60,7 +61,7 @@ def export(request, tmp_path_factory):
     model = build_vehicle(scenario.vehicle)
     settings, fallback = mpc_settings(scenario, model)
     python = RecordingMPC(model, settings, fallback, symbolic="MX")
-    result = run_closed_loop(model, python, driving_case(scenario))
+    result = run_closed_loop(model, python, scenario.driving_case())
     return {
         "scenario": scenario,
         "exported": exported,
@@ -132,7 +133,7 @@ def test_c_commands_equal_the_default_python_controller(export):
         pytest.skip("capped RTI iterates amplify rounding differences between the SX and MX forms")
     scenario, model = export["scenario"], export["model"]
     python = RecordingMPC(model, export["settings"], export["fallback"])
-    run_closed_loop(model, python, dataclasses.replace(driving_case(scenario), duration=30.0))
+    run_closed_loop(model, python, dataclasses.replace(scenario.driving_case(), duration=30.0))
     c = _c_controller(export)
     c.reset()
     worst = 0.0
@@ -169,7 +170,7 @@ def test_iterations_never_exceed_the_cap(export):
 def test_c_plant_equals_python_plant(export):
     """Replaying the commands, the C plant passes through the Python closed loop's states."""
     scenario, model = export["scenario"], export["model"]
-    case = driving_case(scenario)
+    case = scenario.driving_case()
     series = export["result"].series
     x0, gear0 = initial_state(model, case)
     plant = ExportedPlant(export["exported"].directory, x0, gear0, case.payload)
@@ -257,7 +258,7 @@ def test_export_refuses_ipopt_and_open_loop_scenarios(tmp_path):
 
 
 def test_cli_export_writes_the_folder_and_reports_errors_in_one_line(tmp_path, capsys):
-    from mpc.cli import main
+    from speedmpc.mpc.cli import main
 
     out = tmp_path / "c"
     assert main(["export-c", SCENARIO, "--out", str(out)]) == 0
@@ -271,8 +272,8 @@ def test_cli_export_writes_the_folder_and_reports_errors_in_one_line(tmp_path, c
 def test_launch_from_rest_python_moves_and_c_follows(export):
     """At rest the prediction has no throttle gradient at zero throttle (the standstill clamp): both
     controllers seed the solve with the launch guess, drive off, and agree."""
-    from models.simulate import Profile
-    from mpc.controller import ComfortLimits
+    from speedmpc.models.simulate import Profile
+    from speedmpc.scenarios.case import ComfortLimits
 
     model, settings, fallback = export["model"], export["settings"], export["fallback"]
     case = DrivingCase(10.0, Profile((0.0, 1.0, 6.0), (0.0, 0.0, 10.0)), comfort=ComfortLimits.car())

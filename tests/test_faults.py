@@ -2,13 +2,14 @@
 
 import numpy as np
 import pytest
+from faults import FAULT_KINDS, SolverFaults
 
-from models.simulate import Profile
-from mpc.closed_loop import DrivingCase, run_closed_loop
-from mpc.faults import FAULT_KINDS, SolverFaults
-from mpc.metrics import failure_counts
-from mpc.nmpc import MPCController, MPCSettings
-from mpc.pi_tuning import tune_pi
+from speedmpc.models.simulate import Profile
+from speedmpc.mpc.controllers.nmpc.controller import MPCController, MPCSettings
+from speedmpc.mpc.controllers.pi.tuning import tune_pi
+from speedmpc.mpc.simulation.closed_loop import run_closed_loop
+from speedmpc.mpc.simulation.metrics import failure_counts
+from speedmpc.scenarios.case import DrivingCase
 
 pytestmark = [
     pytest.mark.filterwarnings("ignore:stability_margins:UserWarning"),

@@ -17,17 +17,17 @@ from importlib import resources
 
 import pytest
 
-from models.errors import InputFileError, SpeedmpcError
-from models.vehicle_file import load_vehicle
-from mpc.cli import main
-from mpc.sweep_study import load_study
-from scenarios.scenario import load_scenario
+from speedmpc.models.errors import InputFileError, SpeedmpcError
+from speedmpc.models.vehicle_file import load_vehicle
+from speedmpc.mpc.cli import main
+from speedmpc.scenarios.scenario import load_scenario
+from speedmpc.scenarios.study import load_study
 
 CASES_PER_KIND = 120
 CLI_SAMPLE_EVERY = 8
 
-VEHICLE = (resources.files("models") / "vehicles" / "car.toml").read_text(encoding="utf-8")
-SCENARIO = (resources.files("scenarios") / "files" / "car_speed_zones.toml").read_text(encoding="utf-8")
+VEHICLE = (resources.files("speedmpc.models") / "vehicles" / "car.toml").read_text(encoding="utf-8")
+SCENARIO = (resources.files("speedmpc.scenarios") / "files" / "car_speed_zones.toml").read_text(encoding="utf-8")
 STUDY = """
 description = "fuzz base"
 controllers = ["pi", "lpf"]
@@ -196,7 +196,7 @@ def test_a_malformed_file_through_the_console_script_prints_no_traceback(kind, t
             break
         data, _ = mutate(BASES[kind], rng)
     done = subprocess.run(
-        [sys.executable, "-m", "mpc.cli", *_cli_args(kind, path, tmp_path / "out")],
+        [sys.executable, "-m", "speedmpc.mpc.cli", *_cli_args(kind, path, tmp_path / "out")],
         capture_output=True,
         text=True,
         check=False,

@@ -4,7 +4,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from models.gears import Gearbox, band_speeds, gearbox_input_speed, schedule_gear, shift_speeds, smooth_gear
+from speedmpc.models.gears import Gearbox, band_speeds, gearbox_input_speed, schedule_gear, shift_speeds, smooth_gear
 
 
 def _sweep(params, speeds, throttle, gear, dt=0.1):

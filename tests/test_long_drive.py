@@ -5,11 +5,12 @@ import csv
 import numpy as np
 import pytest
 
-from benchmarks.long_drive import repeated_nedc
-from mpc.closed_loop import SERIES, DrivingCase, run_closed_loop
-from mpc.long_drive import run_long_drive
-from mpc.pi import PIController
-from mpc.pi_tuning import tune_pi
+from speedmpc.benchmarks.memory_soak import repeated_nedc
+from speedmpc.mpc.controllers.pi.controller import PIController
+from speedmpc.mpc.controllers.pi.tuning import tune_pi
+from speedmpc.mpc.simulation.closed_loop import SERIES, run_closed_loop
+from speedmpc.mpc.simulation.long_drive import run_long_drive
+from speedmpc.scenarios.case import DrivingCase
 
 pytestmark = [
     pytest.mark.filterwarnings("ignore:stability_margins:UserWarning"),

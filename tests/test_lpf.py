@@ -14,7 +14,7 @@ import math
 import numpy as np
 import pytest
 
-from models.lpf import LpfResult, SumoCC, ThesisLPF, simulate_lpf, sumo_cc_step, thesis_lpf_step
+from speedmpc.mpc.controllers.lpf.laws import LpfResult, SumoCC, ThesisLPF, simulate_lpf, sumo_cc_step, thesis_lpf_step
 
 DT = 0.1
 ALPHA = DT / (0.5 + DT)  # SPEC §6 step 4 with tauEngine = 0.5 s: 1/6

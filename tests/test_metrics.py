@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from mpc.metrics import METRIC_NAMES, compute_metrics
+from speedmpc.mpc.simulation.metrics import METRIC_NAMES, compute_metrics
 
 TS = 0.1
 T = np.arange(1001) * TS  # 0 .. 100 s

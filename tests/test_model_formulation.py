@@ -14,10 +14,10 @@ import pytest
 from scipy.interpolate import PPoly
 from scipy.special import expit
 
-from models.constants import AIR_DENSITY, GRAVITY
-from models.dynamics import OUTPUT_NAMES, PREDICTION_SHIFT_WIDTH, STANDSTILL_SPEED
-from models.gears import BAND_SHARPNESS, band_speeds
-from models.smoothing import smooth_max_and_step, smooth_step, softplus, softplus_and_step
+from speedmpc.models.constants import AIR_DENSITY, GRAVITY
+from speedmpc.models.dynamics import OUTPUT_NAMES, PREDICTION_SHIFT_WIDTH, STANDSTILL_SPEED
+from speedmpc.models.gears import BAND_SHARPNESS, band_speeds
+from speedmpc.models.smoothing import smooth_max_and_step, smooth_step, softplus, softplus_and_step
 
 VEHICLES = ["car", "thesis_car", "truck"]
 CURVE_TOLERANCE = 1e-14

@@ -7,14 +7,14 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from models.constants import KMH
-from models.simulate import Profile
-from models.trim import acceleration, cruise_point
-from mpc.closed_loop import DrivingCase, run_closed_loop
-from mpc.controller import ComfortLimits
-from mpc.nmpc import MPCController, MPCSettings, SpeedTrackingOCP
-from mpc.pi import PIController
-from mpc.pi_tuning import tune_pi
+from speedmpc.models.constants import KMH
+from speedmpc.models.simulate import Profile
+from speedmpc.models.trim import acceleration, cruise_point
+from speedmpc.mpc.controllers.nmpc.controller import MPCController, MPCSettings, SpeedTrackingOCP
+from speedmpc.mpc.controllers.pi.controller import PIController
+from speedmpc.mpc.controllers.pi.tuning import tune_pi
+from speedmpc.mpc.simulation.closed_loop import run_closed_loop
+from speedmpc.scenarios.case import ComfortLimits, DrivingCase
 
 COMFORT_TOLERANCE = 0.1
 """m/s²: the soft comfort limits are penalties, and the plant's discrete gears are not the
@@ -265,16 +265,16 @@ def test_sqp_converges_at_every_sample_of_the_car_steps_drive():
     """Reference steps 80 -> 100 -> 70 -> 90 km/h: the soft comfort limits switch on and off along
     the horizon at every step. With too few line-search trials the Gauss-Newton iterates cycled
     there to the iteration cap (5 of 501 samples with 3 trials); every sample must now converge."""
-    from models.dynamics import build_vehicle
-    from mpc.study import driving_case, mpc_settings
-    from scenarios.scenario import load_scenario
+    from speedmpc.models.dynamics import build_vehicle
+    from speedmpc.mpc.controllers.registry import mpc_settings
+    from speedmpc.scenarios.scenario import load_scenario
 
     scenario = load_scenario("car_steps")
     model = build_vehicle(scenario.vehicle)
     settings, fallback = mpc_settings(scenario, model)
     assert settings.solver == "sqp"
     controller = MPCController(model, settings, fallback)
-    result = run_closed_loop(model, controller, driving_case(scenario))
+    result = run_closed_loop(model, controller, scenario.driving_case())
     assert result.success
     assert set(result.series["solver_status"]) == {"ok"}
     assert controller.failures == 0

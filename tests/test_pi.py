@@ -7,12 +7,12 @@ import control
 import numpy as np
 import pytest
 
-from models.simulate import Profile
-from models.trim import cruise_point
-from mpc.closed_loop import DrivingCase, run_closed_loop
-from mpc.controller import ComfortLimits
-from mpc.pi import ForceMap, PIController, PISettings
-from mpc.pi_tuning import linearise, tune_pi
+from speedmpc.models.simulate import Profile
+from speedmpc.models.trim import cruise_point
+from speedmpc.mpc.controllers.pi.controller import ForceMap, PIController, PISettings
+from speedmpc.mpc.controllers.pi.tuning import linearise, tune_pi
+from speedmpc.mpc.simulation.closed_loop import run_closed_loop
+from speedmpc.scenarios.case import ComfortLimits, DrivingCase
 
 pytestmark = [
     pytest.mark.filterwarnings("ignore:stability_margins:UserWarning"),

@@ -10,12 +10,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from models.constants import KMH
-from models.errors import InputFileError, ScenarioFileError
-from mpc.cli import main
-from mpc.study import run_scenario
-from scenarios.cycles import load_cycle_csv, nedc
-from scenarios.scenario import bundled_scenario_names, dumps, load_scenario, parse_scenario
+from speedmpc.models.constants import KMH
+from speedmpc.models.errors import InputFileError
+from speedmpc.mpc.cli import main
+from speedmpc.mpc.simulation.scenario_run import run_scenario
+from speedmpc.scenarios.cycles import load_cycle_csv, nedc
+from speedmpc.scenarios.errors import ScenarioFileError
+from speedmpc.scenarios.scenario import bundled_scenario_names, dumps, load_scenario, parse_scenario
 
 EXPECTED_SCENARIOS = {
     "thesis_car_full_throttle",
@@ -34,7 +35,7 @@ EXPECTED_SCENARIOS = {
 
 
 def _bundled_text(name: str) -> str:
-    return (resources.files("scenarios") / "files" / f"{name}.toml").read_text(encoding="utf-8")
+    return (resources.files("speedmpc.scenarios") / "files" / f"{name}.toml").read_text(encoding="utf-8")
 
 
 def _closed_loop_names() -> list[str]:
@@ -169,7 +170,7 @@ SPEC_EUDC = [
     (380, 0),
     (400, 0),
 ]
-"""SPEC §9 breakpoints (typed again here, independent of scenarios.cycles)."""
+"""SPEC §9 breakpoints (typed again here, independent of speedmpc.scenarios.cycles)."""
 
 
 def _spec_breakpoints():

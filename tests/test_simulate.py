@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from models.constants import KMH
-from models.simulate import Plant, Profile, simulate
+from speedmpc.models.constants import KMH
+from speedmpc.models.simulate import Plant, Profile, simulate
 
 HILLS = Profile((0.0, 80.0, 200.0, 260.0), (0.0, math.atan(0.05), math.atan(0.05), math.atan(-0.04)))
 GUST = Profile((0.0, 4.0, 6.0, 9.0), (0.0, 0.0, 12.0, -4.0))

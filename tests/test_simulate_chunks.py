@@ -1,6 +1,6 @@
 """Chunked simulation against the plant stepped one integrator call per step.
 
-:func:`models.simulate.simulate` integrates many steps per call with the gear held and
+:func:`speedmpc.models.simulate.simulate` integrates many steps per call with the gear held and
 replays the gearbox over them; the reference here is the loop it replaces, written out with
 :meth:`Plant.step` and :class:`Gearbox`: one call per step, the gearbox updated between
 steps, the clamps after every step.
@@ -11,8 +11,8 @@ import math
 import numpy as np
 import pytest
 
-from models.gears import Gearbox, schedule_gear
-from models.simulate import Plant, Profile, simulate
+from speedmpc.models.gears import Gearbox, schedule_gear
+from speedmpc.models.simulate import Plant, Profile, simulate
 
 DT = 0.01
 HILLS = Profile((0.0, 80.0, 200.0, 260.0), (0.0, math.atan(0.05), math.atan(0.05), math.atan(-0.04)))

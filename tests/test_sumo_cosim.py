@@ -1,8 +1,8 @@
 """SUMO co-simulation: the ego inside a running SUMO follows the speedmpc closed loop exactly.
 
-The reference is an independent run of :func:`mpc.closed_loop.run_closed_loop` on the same
+The reference is an independent run of :func:`speedmpc.mpc.simulation.closed_loop.run_closed_loop` on the same
 scenario and controller (no SUMO involved); SUMO's own CC vehicle is checked against
-:func:`models.lpf.simulate_lpf`. Skipped, with the reason, without the ``sumo`` extra.
+:func:`speedmpc.mpc.controllers.lpf.laws.simulate_lpf`. Skipped, with the reason, without the ``sumo`` extra.
 """
 
 import dataclasses
@@ -13,12 +13,12 @@ import pytest
 
 pytest.importorskip("libsumo", reason="SUMO is not installed: pip install -e '.[sumo]' (eclipse-sumo, libsumo 1.28)")
 
-from models.dynamics import build_vehicle  # noqa: E402
-from mpc.cli import main  # noqa: E402
-from mpc.closed_loop import run_closed_loop  # noqa: E402
-from mpc.study import build_controller, driving_case  # noqa: E402
-from mpc.sumo_cosim import EGO_START, run_cosimulation  # noqa: E402
-from scenarios.scenario import load_scenario  # noqa: E402
+from speedmpc.models.dynamics import build_vehicle  # noqa: E402
+from speedmpc.mpc.cli import main  # noqa: E402
+from speedmpc.mpc.controllers.registry import build_controller
+from speedmpc.mpc.simulation.closed_loop import run_closed_loop  # noqa: E402
+from speedmpc.mpc.sumo.cosim import EGO_START, run_cosimulation  # noqa: E402
+from speedmpc.scenarios.scenario import load_scenario  # noqa: E402
 
 SPEED_TOLERANCE = 1e-6  # m/s
 POSITION_TOLERANCE = 1e-6  # m
@@ -30,7 +30,7 @@ def cosim_and_closed_loop(request):
     scenario = load_scenario(name)
     cosim = run_cosimulation(scenario, controller, duration=duration)
     model = build_vehicle(scenario.vehicle)
-    case = dataclasses.replace(driving_case(scenario), duration=duration)
+    case = dataclasses.replace(scenario.driving_case(), duration=duration)
     closed = run_closed_loop(model, build_controller(scenario, model, controller), case)
     return scenario, controller, cosim, closed
 
@@ -136,7 +136,7 @@ def test_cli_sumo_gui_without_a_display(tmp_path, capsys, monkeypatch):
 
 def test_cosimulation_on_a_user_network_and_configuration(tmp_path):
     # the bundled network passed as a user file, and a SUMO configuration naming it with its own traffic
-    from models.sumo_cc import bundled_network
+    from speedmpc.mpc.sumo.native import bundled_network
 
     scenario = load_scenario("car_steps")
     on_net = run_cosimulation(scenario, "pi", duration=3.0, network=bundled_network())

@@ -1,7 +1,7 @@
-"""models.lpf against a running SUMO 1.28 (libsumo, headless): SUMO's CC step by step.
+"""speedmpc.mpc.controllers.lpf.laws against a running SUMO 1.28 (libsumo, headless): SUMO's CC step by step.
 
-Each case runs one real SUMO CC vehicle (:func:`models.sumo_cc.run_sumo_cc`) and the
-project's LPF (:func:`models.lpf.simulate_lpf`) with the same settings and desired-speed
+Each case runs one real SUMO CC vehicle (:func:`speedmpc.mpc.sumo.native.run_sumo_cc`) and the
+project's LPF (:func:`speedmpc.mpc.controllers.lpf.laws.simulate_lpf`) with the same settings and desired-speed
 profile, in both speed modes, and requires the speeds to agree to 1e-9 m/s at every step
 (measured: they agree exactly, 0.0 m/s, in every case). Skipped, with the reason, when the
 optional extra ``sumo`` is not installed.
@@ -12,8 +12,8 @@ import pytest
 
 pytest.importorskip("libsumo", reason="SUMO is not installed: pip install -e '.[sumo]' (eclipse-sumo, libsumo 1.28)")
 
-from models.lpf import SumoCC, simulate_lpf  # noqa: E402
-from models.sumo_cc import ROAD_LENGTH, run_sumo_cc  # noqa: E402
+from speedmpc.mpc.controllers.lpf.laws import SumoCC, simulate_lpf  # noqa: E402
+from speedmpc.mpc.sumo.native import ROAD_LENGTH, run_sumo_cc  # noqa: E402
 
 TOLERANCE = 1e-9  # m/s
 
@@ -143,7 +143,7 @@ def test_sumo_cc_refuses_a_departure_faster_than_the_lane():
 def test_bundled_network_is_what_netconvert_makes(tmp_path):
     # the committed road.net.xml is netconvert's output for the committed node and edge files
     # (the generated header comment carries a date and paths, so it is left out)
-    from models.sumo_cc import build_network, bundled_network
+    from speedmpc.mpc.sumo.native import build_network, bundled_network
 
     def body(path):
         text = path.read_text(encoding="utf-8")

@@ -4,10 +4,10 @@ import sys
 
 import pytest
 
-from models.errors import SpeedmpcError
-from models.lpf import SumoCC
-from models.sumo_cc import import_libsumo, run_sumo_cc
-from mpc.cli import main
+from speedmpc.models.errors import SpeedmpcError
+from speedmpc.mpc.cli import main
+from speedmpc.mpc.controllers.lpf.laws import SumoCC
+from speedmpc.mpc.sumo.native import import_libsumo, run_sumo_cc
 
 
 @pytest.fixture

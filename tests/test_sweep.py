@@ -8,10 +8,12 @@ import sys
 import numpy as np
 import pytest
 
-from mpc.cli import main
-from mpc.sweep import run_sweep
-from mpc.sweep_store import ResultsStore
-from mpc.sweep_study import StudyFileError, load_study
+from speedmpc.mpc.cli import main
+from speedmpc.mpc.controllers.registry import check_controller_tables
+from speedmpc.mpc.sweeps.runner import run_sweep
+from speedmpc.mpc.sweeps.store import ResultsStore
+from speedmpc.scenarios.errors import StudyFileError
+from speedmpc.scenarios.study import load_study
 
 pytestmark = [
     pytest.mark.filterwarnings("ignore:stability_margins:UserWarning"),
@@ -104,7 +106,7 @@ def test_bad_parameters_name_the_study_field(tmp_path, snippet, field, message):
     text = SMALL_STUDY.replace("grid = { payload_kg = [0, 400], grade_pct = [0, 4] }", snippet)
     path = write(tmp_path, text)
     with pytest.raises(StudyFileError) as info:
-        load_study(path)
+        load_study(path, check_scenario=check_controller_tables)
     assert info.value.field == field and message in str(info.value) and str(path) in str(info.value)
 
 
@@ -154,12 +156,12 @@ def test_sweep_stores_every_run_once_and_resumes_only_what_is_missing(tmp_path):
 def test_a_run_that_raises_is_recorded_as_failed_and_rerun(tmp_path, monkeypatch):
     study = load_study(write(tmp_path, SMALL_STUDY))
     out = tmp_path / "out"
-    import mpc.sweep
+    import speedmpc.mpc.sweeps.runner
 
     def broken(scenario, controllers):
         raise RuntimeError("plant exploded")
 
-    monkeypatch.setattr(mpc.sweep, "run_scenario", broken)
+    monkeypatch.setattr(speedmpc.mpc.sweeps.runner, "run_scenario", broken)
     store, summary = run_sweep(study, str(out), workers=1)
     assert summary.failed == 8 and summary.finished == 0
     entry = json.loads((out / "manifest.json").read_text())["runs"][study.runs[0].key]
@@ -212,7 +214,7 @@ def test_sweep_killed_with_sigkill_and_rerun_stores_every_run_exactly_once(tmp_p
     text = SMALL_STUDY.replace("payload_kg = [0, 400]", "payload_kg = [0, 200, 400]")
     study = load_study(write(tmp_path, text))
     out = tmp_path / "out"
-    command = [sys.executable, "-m", "mpc.cli", "sweep", str(tmp_path / "study.toml"), "--out", str(out)]
+    command = [sys.executable, "-m", "speedmpc.mpc.cli", "sweep", str(tmp_path / "study.toml"), "--out", str(out)]
     process = subprocess.Popen(
         [*command, "--workers", "2"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
     )

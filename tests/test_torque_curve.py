@@ -4,7 +4,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from models.smooth_curve import fit_smooth_curve
+from speedmpc.models.smooth_curve import fit_smooth_curve
 
 
 def _symbolic_derivatives(curve):

@@ -5,9 +5,9 @@ import math
 
 import pytest
 
-from models.validation import REFERENCES
-from mpc.cli import main
-from mpc.validation_report import CSV_COLUMNS
+from speedmpc.models.validation import REFERENCES
+from speedmpc.mpc.cli import main
+from speedmpc.mpc.reporting.validation import CSV_COLUMNS
 
 FIGURES = {
     "0-100 km/h",

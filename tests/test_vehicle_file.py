@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from models.errors import VehicleFileError
-from models.vehicle_file import SCHEMA, bundled_vehicle_names, bundled_vehicle_path, load_vehicle
+from speedmpc.models.errors import VehicleFileError
+from speedmpc.models.vehicle_file import SCHEMA, bundled_vehicle_names, bundled_vehicle_path, load_vehicle
 
 RAD_PER_RPM = 2.0 * math.pi / 60.0
 VEHICLES = Path(__file__).resolve().parent.parent / "models" / "vehicles"

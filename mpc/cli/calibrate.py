@@ -1,0 +1,48 @@
+"""``speedmpc calibrate``: fit vehicle parameters to validation rows inside their documented ranges."""
+
+from __future__ import annotations
+
+from speedmpc.models.calibration import calibrate
+from speedmpc.models.vehicle_file import load_vehicle
+from speedmpc.mpc.cli.progress import report
+
+
+def _calibrate(args) -> int:
+    params = load_vehicle(args.vehicle)
+    names = [n.strip() for n in args.params.split(",") if n.strip()]
+    figures = [f.strip() for f in args.fit.split(",") if f.strip()]
+    report(f"calibrating {names} of {args.vehicle} to {figures} (one validation run per evaluation)")
+    result = calibrate(params, args.vehicle_class, names, figures)
+    for name, value in result.values.items():
+        print(f"{name} = {value:.4g}")
+    for before, after in zip(result.before, result.after):
+        print(
+            f"{after.reference.figure} (real {after.reference.real_world:g}): "
+            f"{before.model:.3f} -> {after.model:.3f} ({before.error_pct:+.1f} % -> {after.error_pct:+.1f} %)"
+        )
+    print(f'{result.evaluations} evaluations; write the values into the vehicle file with basis = "calibrated"')
+    return 0
+
+
+def add_command(subparsers) -> None:
+    """Add ``calibrate`` to the ``speedmpc`` sub-commands."""
+    calibrate = subparsers.add_parser(
+        "calibrate",
+        help="fit vehicle parameters to validation rows inside their documented ranges",
+        description="Fit parameters that carry a documented range in the vehicle file to chosen "
+        "validation rows (bounded Powell search) and print the values; other rows stay checks.",
+    )
+    calibrate.add_argument("vehicle", help="bundled vehicle name or path to a vehicle file")
+    calibrate.add_argument(
+        "--class", dest="vehicle_class", choices=("car", "truck"), required=True, help="which validation rows apply"
+    )
+    calibrate.add_argument(
+        "--params",
+        required=True,
+        metavar="LIST",
+        help="comma-separated dotted parameter names, e.g. shifting.shift_duration",
+    )
+    calibrate.add_argument(
+        "--fit", required=True, metavar="LIST", help="comma-separated figures to fit, e.g. '0-200 km/h'"
+    )
+    calibrate.set_defaults(handler=_calibrate)

@@ -1,0 +1,1 @@
+"""Speed controllers: the contract they implement (``base``), the registry from name to controller, MPC, PI and LPF."""

@@ -1,0 +1,159 @@
+"""Discrete PI speed control in wheel force, with anti-windup and road-load feedforward.
+
+The PI law asks for a wheel force ``F = F_ff + Kp e + I`` (``e = v_ref - v``). A static
+map inverts the vehicle model at the measured speed and engaged gear to turn the force into
+throttle (between closed-throttle drag ``F0`` and full-load traction ``F1``, engine load
+being affine in the force) or brake. Working in force makes the loop gain the same in every
+gear; ``gain_schedule`` additionally scales the gains by the effective mass of the engaged
+gear (engine inertia seen through the gearbox). Anti-windup is back-calculation (the
+integrator is driven by the difference between the saturated and the requested force with
+tracking time ``Tt``) or conditional integration; ``"none"`` is there for comparison.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from speedmpc.models.dynamics import VehicleModel
+from speedmpc.mpc.controllers.base import Command, Controller, Observation
+from speedmpc.scenarios.case import ComfortLimits
+
+ANTI_WINDUP = ("back_calculation", "conditional", "none")
+
+
+@dataclass(frozen=True)
+class PISettings:
+    """Gains and options of :class:`PIController`."""
+
+    kp: float
+    """Proportional gain [N per m/s]."""
+    ti: float
+    """Integral time [s]."""
+    sample_time: float = 0.1
+    """Controller sample time Ts [s]."""
+    anti_windup: str = "back_calculation"
+    """``back_calculation``, ``conditional`` or ``none``."""
+    tracking_time: float | None = None
+    """Back-calculation tracking time Tt [s]; default ``ti``."""
+    feedforward: bool = True
+    """Add the road load (aero, rolling, grade at the previewed grade and wind) and the
+    reference acceleration times the effective mass."""
+    gain_schedule: bool = True
+    """Scale the gains by the effective mass of the engaged gear relative to ``design_mass``."""
+    design_mass: float | None = None
+    """Effective mass [kg] the gains were designed for (set by the tuning)."""
+    comfort: ComfortLimits | None = None
+    """If set, the force request is limited so that the acceleration it asks for (force minus
+    road load, over the effective mass) stays within the comfort limits; the limit counts as
+    saturation for the anti-windup."""
+
+    def __post_init__(self):
+        for name in ("kp", "ti", "sample_time"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
+                raise ValueError(f"PISettings: {name} = {value!r}: must be a positive number")
+        for name in ("feedforward", "gain_schedule"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"PISettings: {name} = {getattr(self, name)!r}: must be true or false")
+        if self.anti_windup not in ANTI_WINDUP:
+            raise ValueError(f"PISettings: anti_windup = {self.anti_windup!r}: must be one of {list(ANTI_WINDUP)}")
+        tt = self.tracking_time
+        if tt is not None and (isinstance(tt, bool) or not isinstance(tt, (int, float)) or not tt > 0):
+            raise ValueError(f"PISettings: tracking_time = {self.tracking_time!r}: must be a positive number or None")
+
+
+class ForceMap:
+    """Static inverse of the vehicle model: wheel force <-> throttle and brake."""
+
+    def __init__(self, model: VehicleModel):
+        self.model = model
+        self._names = model.outputs.name_out()
+
+    def outputs(self, speed, load, gear, grade=0.0, wind=0.0, payload=0.0) -> dict[str, float]:
+        """Model outputs at a settled engine load (throttle = load) in ``gear``."""
+        ratio = self.model.params.driveline.gear_ratios[gear - 1]
+        values = self.model.outputs([0.0, speed, load], [load, 0.0], [grade, wind, payload], ratio, 1.0, gear)
+        return {n: float(v) for n, v in zip(self._names, values)}
+
+    def force_range(self, speed, gear, payload=0.0) -> tuple[float, float, float]:
+        """``(F0, F1, m_eff)``: wheel force at closed and full throttle, effective mass."""
+        closed = self.outputs(speed, 0.0, gear, payload=payload)
+        full = self.outputs(speed, 1.0, gear, payload=payload)
+        return closed["traction_force"], full["traction_force"], full["effective_mass"]
+
+    def brake_capacity(self, speed, grade=0.0, payload=0.0) -> float:
+        """Brake force [N] at full pedal: the brakes' maximum, capped by tyre friction."""
+        ratio = self.model.params.driveline.gear_ratios[-1]
+        values = self.model.outputs([0.0, max(speed, 1.0), 0.0], [0.0, 1.0], [grade, 0.0, payload], ratio, 1.0, 1)
+        return float(values[self._names.index("brake_force")])
+
+    def road_load(self, speed, grade, wind, payload=0.0) -> float:
+        """Aero + rolling + grade force [N]."""
+        o = self.outputs(speed, 0.0, self.model.params.launch.start_gear, grade, wind, payload)
+        return o["aero_force"] + o["rolling_force"] + o["grade_force"]
+
+    def command(self, force, f0, f1, brake_max=None) -> tuple[float, float, float]:
+        """``(throttle, brake, achieved_force)`` for a requested wheel force.
+
+        ``brake_max`` is the brake force at full pedal (default: the brakes' maximum; pass
+        :meth:`brake_capacity` to include the tyre limit). The brake force is taken linear
+        in the pedal up to it.
+        """
+        if brake_max is None:
+            brake_max = self.model.params.brakes.max_force
+        if force >= f0:
+            throttle = min(1.0, (force - f0) / max(f1 - f0, 1e-9))
+            return throttle, 0.0, f0 + throttle * (f1 - f0)
+        brake = min(1.0, (f0 - force) / brake_max)
+        return 0.0, brake, f0 - brake * brake_max
+
+
+class PIController(Controller):
+    """Discrete PI on speed error acting through :class:`ForceMap` (see module docstring)."""
+
+    name = "pi"
+
+    def __init__(self, model: VehicleModel, settings: PISettings):
+        super().__init__(settings.sample_time, horizon=1)
+        self.model, self.settings = model, settings
+        self.map = ForceMap(model)
+        self.integral = 0.0
+
+    def reset(self) -> None:
+        self.integral = 0.0
+
+    def step(self, observation: Observation) -> Command:
+        start = time.perf_counter()
+        s = self.settings
+        v = observation.speed
+        preview = observation.preview
+        f0, f1, m_eff = self.map.force_range(v, observation.gear, observation.payload)
+        scale = m_eff / s.design_mass if (s.gain_schedule and s.design_mass) else 1.0
+        kp = s.kp * scale
+        error = preview.speed_ref[0] - v
+        load = self.map.road_load(v, preview.grade[0], preview.headwind[0], observation.payload)
+        feedforward = 0.0
+        if s.feedforward:
+            accel_ref = (preview.speed_ref[1] - preview.speed_ref[0]) / s.sample_time
+            feedforward = load + m_eff * accel_ref
+        requested = feedforward + kp * error + self.integral
+        limited = requested
+        if s.comfort is not None:
+            limited = min(max(requested, load - m_eff * s.comfort.decel), load + m_eff * s.comfort.accel)
+        brake_max = self.map.brake_capacity(v, preview.grade[0], observation.payload)
+        throttle, brake, achieved = self.map.command(limited, f0, f1, brake_max)
+        gain = kp / s.ti
+        if s.anti_windup == "back_calculation":
+            tt = s.tracking_time or s.ti
+            self.integral += s.sample_time * (gain * error + (achieved - requested) / tt)
+        elif s.anti_windup == "conditional":
+            saturated = abs(achieved - requested) > 1e-6
+            if not saturated or np.sign(error) != np.sign(requested - achieved):
+                self.integral += s.sample_time * gain * error
+        else:
+            self.integral += s.sample_time * gain * error
+        return Command(throttle, brake, "ok", time.perf_counter() - start, 0, "")

@@ -1,0 +1,163 @@
+"""Controllers by name: the settings a scenario's controller tables give, and the controllers built from them.
+
+Controller tables of a scenario file map onto the controllers' settings:
+
+* ``[controllers.mpc]``: any :class:`speedmpc.mpc.controllers.nmpc.controller.MPCSettings` field
+  except ``sample_time`` and ``comfort`` (both from the scenario);
+* ``[controllers.pi]``: ``crossover`` [rad/s], ``phase_margin`` [deg], ``tune_speed_kmh``
+  (operating point of the tuning, default the initial reference or 50 km/h) and the
+  :class:`speedmpc.mpc.controllers.pi.controller.PISettings` options ``anti_windup``,
+  ``tracking_time``, ``feedforward``, ``gain_schedule``;
+* ``[controllers.lpf]``: ``model`` (``"sumo"``: SUMO's CC with the vType defaults of the
+  vehicle class, or ``"thesis"``) and that model's settings (e.g. ``tau_engine``,
+  ``speed_checks``).
+
+All controllers of a closed-loop scenario use its sample time and comfort limits; the MPC's
+fallback is a PI tuned like the scenario's PI.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from speedmpc.models.constants import KMH
+from speedmpc.models.dynamics import VehicleModel
+from speedmpc.mpc.controllers.lpf.laws import SumoCC, ThesisLPF
+from speedmpc.mpc.controllers.nmpc.controller import MPCController, MPCSettings
+from speedmpc.mpc.controllers.pi.controller import PIController, PISettings
+from speedmpc.mpc.controllers.pi.tuning import tune_pi
+from speedmpc.scenarios.case import ComfortLimits
+from speedmpc.scenarios.errors import ScenarioFileError
+from speedmpc.scenarios.scenario import Scenario
+
+_PI_TUNING_KEYS = {"crossover", "phase_margin", "tune_speed_kmh"}
+_PI_OPTION_KEYS = {"anti_windup", "tracking_time", "feedforward", "gain_schedule"}
+
+
+def _settings(scenario: Scenario, name: str, cls, table: dict, fixed: dict, extra_keys=frozenset()):
+    """Build a settings dataclass from a controller table; errors name the scenario field."""
+    allowed = {f.name for f in dataclasses.fields(cls)} - set(fixed)
+    for key, value in table.items():
+        if key not in allowed | set(extra_keys):
+            raise ScenarioFileError(
+                scenario.path,
+                f"controllers.{name}.{key}",
+                value,
+                f"unknown setting; allowed: {sorted(allowed | set(extra_keys))}",
+            )
+    try:
+        return cls(**{k: v for k, v in table.items() if k in allowed}, **fixed)
+    except (TypeError, ValueError) as exc:
+        raise _setting_error(scenario, name, table, exc) from None
+
+
+def _setting_error(scenario: Scenario, name: str, table: dict, exc: Exception) -> ScenarioFileError:
+    """A settings error as a scenario error naming ``controllers.<name>.<field>`` where it can."""
+    message = str(exc)
+    for key, value in table.items():
+        if f": {key} = " in message:
+            return ScenarioFileError(scenario.path, f"controllers.{name}.{key}", value, message.split(": ", 2)[-1])
+    return ScenarioFileError(scenario.path, f"controllers.{name}", table, message)
+
+
+def _check_pi_table(scenario: Scenario, table: dict) -> None:
+    for key, value in table.items():
+        if key not in _PI_TUNING_KEYS | _PI_OPTION_KEYS:
+            raise ScenarioFileError(
+                scenario.path,
+                f"controllers.pi.{key}",
+                value,
+                f"unknown setting; allowed: {sorted(_PI_TUNING_KEYS | _PI_OPTION_KEYS)}",
+            )
+    for key in ("crossover", "phase_margin", "tune_speed_kmh"):
+        value = table.get(key, 1.0)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+            raise ScenarioFileError(scenario.path, f"controllers.pi.{key}", value, "must be a positive number")
+
+
+def _pi_settings(scenario: Scenario, model: VehicleModel, table: dict, comfort: ComfortLimits) -> PISettings:
+    _check_pi_table(scenario, table)
+    initial = scenario.speed_ref(0.0) if scenario.speed_ref is not None else 0.0
+    speed = table.get("tune_speed_kmh", max(initial / KMH, 50.0)) * KMH
+    options = {k: v for k, v in table.items() if k in _PI_OPTION_KEYS}
+    try:
+        return tune_pi(
+            model,
+            speed,
+            table.get("crossover", 0.5),
+            table.get("phase_margin", 60.0),
+            scenario.sample_time,
+            comfort=comfort,
+            **options,
+        ).settings
+    except (TypeError, ValueError) as exc:
+        raise _setting_error(scenario, "pi", table, exc) from None
+
+
+def lpf_settings(scenario: Scenario, table: dict) -> SumoCC | ThesisLPF:
+    """The LPF settings of a scenario's ``[controllers.lpf]`` table."""
+    table = dict(table)
+    model = table.pop("model", "sumo")
+    if model not in ("sumo", "thesis"):
+        raise ScenarioFileError(scenario.path, "controllers.lpf.model", model, "must be 'sumo' or 'thesis'")
+    if model == "sumo":
+        base = SumoCC.truck() if scenario.heavy else SumoCC.passenger()
+    else:
+        base = ThesisLPF.truck() if scenario.heavy else ThesisLPF.car()
+    allowed = {f.name for f in dataclasses.fields(base)}
+    for key, value in table.items():
+        if key not in allowed:
+            raise ScenarioFileError(
+                scenario.path,
+                f"controllers.lpf.{key}",
+                value,
+                f"unknown setting for model '{model}'; allowed: {sorted(allowed)}",
+            )
+    try:
+        return base.with_changes(**table)
+    except (TypeError, ValueError) as exc:
+        raise _setting_error(scenario, "lpf", table, exc) from None
+
+
+def mpc_settings(scenario: Scenario, model: VehicleModel) -> tuple[MPCSettings, PISettings]:
+    """The MPC settings of a scenario's ``[controllers.mpc]`` (defaults if absent) and its PI fallback's."""
+    comfort = scenario.comfort
+    fallback = _pi_settings(scenario, model, scenario.controllers.get("pi", {}), comfort)
+    fixed = {"sample_time": scenario.sample_time, "comfort": comfort}
+    return _settings(scenario, "mpc", MPCSettings, scenario.controllers.get("mpc", {}), fixed), fallback
+
+
+def check_controller_tables(scenario: Scenario) -> None:
+    """Check a scenario's controller tables without building the controllers (no tuning, no solver).
+
+    Raises
+    ------
+    ScenarioFileError
+        Naming ``controllers.<name>.<setting>`` for an unknown or invalid setting.
+    """
+    fixed = {"sample_time": scenario.sample_time, "comfort": scenario.comfort}
+    for name, table in scenario.controllers.items():
+        if name == "mpc":
+            _settings(scenario, "mpc", MPCSettings, table, fixed)
+        elif name == "pi":
+            _check_pi_table(scenario, table)
+        elif name == "lpf":
+            lpf_settings(scenario, table)
+
+
+def build_controller(scenario: Scenario, model: VehicleModel, name: str) -> MPCController | PIController:
+    """The feedback controller ``name`` (``"mpc"`` or ``"pi"``) as the scenario configures it.
+
+    The scenario's sample time and comfort limits apply; the MPC's fallback is a PI tuned
+    like the scenario's PI. Raises :class:`ScenarioFileError` for a bad setting.
+    """
+    comfort = scenario.comfort
+    table = scenario.controllers.get(name, {})
+    if name == "pi":
+        return PIController(model, _pi_settings(scenario, model, table, comfort))
+    if name != "mpc":
+        raise ValueError(f"build_controller: name = {name!r}: must be 'mpc' or 'pi'")
+    return MPCController(model, *mpc_settings(scenario, model))
+
+

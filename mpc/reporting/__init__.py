@@ -1,0 +1,1 @@
+"""Files and figures of runs, the comparison study, the validation and sweeps."""

@@ -1,0 +1,317 @@
+"""Write the outputs of ``speedmpc run`` and ``speedmpc compare`` (all atomically).
+
+A closed-loop run writes ``<controller>.csv`` (the time series of :data:`SERIES`),
+``metrics.csv`` and ``metrics.json`` (one row per controller: ``controller`` plus
+:data:`METRIC_NAMES`), ``summary.md`` and PNG figures with the controllers overlaid:
+``speed.png`` (with the reference), ``acceleration.png`` (with the comfort limits),
+``throttle_brake.png``, ``gear.png`` and ``engine_speed.png``. An open-loop (thesis) run
+writes the plant's and the LPF's trajectories and their times to speed. ``compare`` adds
+``compare.csv``, ``compare.md`` and ``compare.png`` across scenarios.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from speedmpc.models.constants import KMH
+from speedmpc.mpc.atomic import save_figure, write_text
+from speedmpc.mpc.simulation.closed_loop import SERIES, ClosedLoopResult
+from speedmpc.mpc.simulation.metrics import METRIC_NAMES
+from speedmpc.scenarios.scenario import Scenario
+
+COLORS = {"mpc": "tab:blue", "pi": "tab:orange", "lpf": "tab:green", "sumo_cc": "tab:red"}
+METRIC_LABELS = {
+    "rms_speed_error_mps": "RMS speed error [m/s]",
+    "fuel_l_per_100km": "fuel [l/100 km]",
+    "rms_jerk_mps3": "RMS jerk [m/s³]",
+    "solve_time_median_ms": "median computation per step [ms]",
+}
+"""The metrics ``compare.png`` shows, with their axis labels."""
+
+
+def _csv(rows: list[list], header: list[str]) -> str:
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(header)
+    writer.writerows(rows)
+    return buffer.getvalue()
+
+
+def _fmt(value) -> str:
+    if isinstance(value, (bool, np.bool_)):
+        return str(int(value))
+    if isinstance(value, (int, np.integer)):
+        return str(int(value))
+    if isinstance(value, (float, np.floating)):
+        return "" if not math.isfinite(value) else f"{value:.6g}"
+    return str(value)
+
+
+def series_csv(result: ClosedLoopResult) -> str:
+    """The time series of one controller as CSV (columns :data:`SERIES`)."""
+    columns = [result.series[name] for name in SERIES]
+    rows = [[_fmt(col[k]) for col in columns] for k in range(len(columns[0]))]
+    return _csv(rows, list(SERIES))
+
+
+def metrics_rows(results: dict[str, ClosedLoopResult]) -> list[dict]:
+    """One dict per controller: ``controller`` then every metric."""
+    return [{"controller": name, **{m: r.metrics[m] for m in METRIC_NAMES}} for name, r in results.items()]
+
+
+def _short(value) -> str:
+    """A table cell: integers as they are, other numbers to 3 decimals, nan as a dash."""
+    if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
+        return str(int(value))
+    return "–" if not math.isfinite(value) else f"{value:.3f}"
+
+
+def _json_safe(value):
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def _markdown_metrics(rows: list[dict], columns: list[str]) -> str:
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    for row in rows:
+        cells = [row[c] if isinstance(row[c], str) else _short(row[c]) for c in columns]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _overlay(results, title, ylabel, key, scale=1.0, extra=None, step=False) -> Figure:
+    fig = Figure(figsize=(8.0, 3.2), layout="constrained")
+    ax = fig.subplots()
+    if extra:
+        extra(ax)
+    for name, r in results.items():
+        y = np.asarray(r.series[key], dtype=float) * scale
+        if step:
+            ax.step(r.series["t"], y, where="post", label=name, color=COLORS.get(name))
+        else:
+            ax.plot(r.series["t"], y, label=name, color=COLORS.get(name), lw=1.2)
+    ax.set_title(title)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel(ylabel)
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+    return fig
+
+
+def run_figures(scenario: Scenario, results: dict[str, ClosedLoopResult]) -> dict[str, Figure]:
+    """The overlaid figures of a closed-loop run, by file name."""
+    first = next(iter(results.values()))
+    accel, decel = scenario.comfort.accel, scenario.comfort.decel
+
+    def reference(ax):
+        ax.plot(first.series["t"], first.series["v_ref"] / KMH, color="black", lw=1.0, ls="--", label="reference")
+
+    def limits(ax):
+        for value, label in ((accel, "comfort limits"), (-decel, None)):
+            ax.axhline(value, color="gray", ls=":", lw=1.0, label=label)
+
+    name = scenario.name
+    figs = {
+        "speed.png": _overlay(results, f"{name}: speed", "speed [km/h]", "v", 1 / KMH, reference),
+        "acceleration.png": _overlay(results, f"{name}: acceleration", "acceleration [m/s²]", "a", extra=limits),
+        "gear.png": _overlay(results, f"{name}: gear", "gear", "gear", step=True),
+        "engine_speed.png": _overlay(
+            results, f"{name}: engine speed", "engine speed [rpm]", "engine_speed", 60 / (2 * math.pi)
+        ),
+    }
+    fig = Figure(figsize=(8.0, 4.4), layout="constrained")
+    top, bottom = fig.subplots(2, 1, sharex=True)
+    for controller, r in results.items():
+        top.plot(r.series["t"], r.series["throttle"], label=controller, color=COLORS.get(controller), lw=1.0)
+        bottom.plot(r.series["t"], r.series["brake"], label=controller, color=COLORS.get(controller), lw=1.0)
+    top.set_title(f"{name}: throttle and brake")
+    top.set_ylabel("throttle [-]")
+    bottom.set_ylabel("brake [-]")
+    bottom.set_xlabel("time [s]")
+    for ax in (top, bottom):
+        ax.grid(True, alpha=0.3)
+        ax.set_ylim(-0.05, 1.05)
+    top.legend(loc="best", fontsize="small")
+    figs["throttle_brake.png"] = fig
+    return figs
+
+
+def summary_markdown(scenario: Scenario, results: dict[str, ClosedLoopResult]) -> str:
+    """``summary.md`` of a closed-loop run."""
+    rows = metrics_rows(results)
+    main = [
+        "controller",
+        "rms_speed_error_mps",
+        "max_speed_error_mps",
+        "overshoot_mps",
+        "rms_accel_mps2",
+        "rms_jerk_mps3",
+        "comfort_violations",
+        "energy_wheel_kwh",
+        "fuel_l_per_100km",
+        "solve_time_median_ms",
+        "solve_time_p99_ms",
+        "fallbacks",
+    ]
+    notes = [f"- `{name}`: {r.message}; status {r.status}" for name, r in results.items()]
+    return (
+        f"# {scenario.name}\n\n{scenario.description}\n\nVehicle: {scenario.vehicle.name}; "
+        f"{scenario.duration:g} s at a sample time of {scenario.sample_time:g} s.\n\n"
+        + _markdown_metrics(rows, main)
+        + "\nAll metrics are in `metrics.csv`; definitions in `mpc/metrics.py`.\n\n"
+        + "\n".join(notes)
+        + "\n"
+    )
+
+
+def write_run(out_dir: str | Path, scenario: Scenario, results: dict) -> list[Path]:
+    """Write every output of one scenario run into ``out_dir``; return the paths written."""
+    out = Path(out_dir)
+    if scenario.kind == "open_loop":
+        return _write_open_loop(out, scenario, results)
+    written = [write_text(out / f"{name}.csv", series_csv(r)) for name, r in results.items()]
+    rows = metrics_rows(results)
+    written.append(
+        write_text(
+            out / "metrics.csv", _csv([[_fmt(row[c]) for c in row] for row in rows], ["controller", *METRIC_NAMES])
+        )
+    )
+    written.append(
+        write_text(
+            out / "metrics.json",
+            json.dumps(
+                {
+                    "scenario": scenario.name,
+                    "vehicle": scenario.vehicle.name,
+                    "controllers": [{k: _json_safe(v) for k, v in row.items()} for row in rows],
+                },
+                indent=2,
+            )
+            + "\n",
+        )
+    )
+    written.append(write_text(out / "summary.md", summary_markdown(scenario, results)))
+    for file, fig in run_figures(scenario, results).items():
+        written.append(save_figure(fig, out / file, dpi=110))
+    return written
+
+
+def _write_open_loop(out: Path, scenario: Scenario, results: dict) -> list[Path]:
+    written = []
+    lines = [
+        f"# {scenario.name}\n",
+        f"{scenario.description}\n",
+        "| run | plant time [s] | LPF time [s] |",
+        "|---|---|---|",
+    ]
+    fig = Figure(figsize=(8.0, 5.0), layout="constrained")
+    top, bottom = fig.subplots(2, 1, sharex=True)
+    for label, (plant, lpf) in results.items():
+        target = scenario.open_loop.lpf_desired_speed if label == "full" else float(label.split("-")[1]) * KMH
+        rows = [[_fmt(t), _fmt(v), _fmt(a), _fmt(g)] for t, v, a, g in zip(plant.t, plant.v, plant.a, plant.gear)]
+        written.append(write_text(out / f"plant_{label}.csv", _csv(rows, ["t", "v", "a", "gear"])))
+        lpf_a = np.append(lpf.a, lpf.a[-1] if len(lpf.a) else 0.0)
+        rows = [[_fmt(t), _fmt(v), _fmt(a)] for t, v, a in zip(lpf.t, lpf.v, lpf_a)]
+        written.append(write_text(out / f"lpf_{label}.csv", _csv(rows, ["t", "v", "a"])))
+        lines.append(f"| {label} | {_fmt(plant.time_to_speed(target))} | {_fmt(lpf.time_to_speed(target))} |")
+        line = top.plot(plant.t, plant.v / KMH, label=f"plant {label}")[0]
+        top.plot(lpf.t, lpf.v / KMH, ls="--", color=line.get_color(), label=f"LPF {label}")
+        bottom.plot(plant.t, plant.a, color=line.get_color())
+        bottom.plot(lpf.t, lpf_a, ls="--", color=line.get_color())
+    top.set_ylabel("speed [km/h]")
+    top.set_title(f"{scenario.name}: plant (solid) and thesis LPF (dashed), throttle {scenario.open_loop.throttle:g}")
+    top.legend(fontsize="small")
+    bottom.set_ylabel("acceleration [m/s²]")
+    bottom.set_xlabel("time [s]")
+    for ax in (top, bottom):
+        ax.grid(True, alpha=0.3)
+    written.append(save_figure(fig, out / "speed_acceleration.png", dpi=110))
+    written.append(write_text(out / "summary.md", "\n".join(lines) + "\n\nTimes are to the run's target speed.\n"))
+    return written
+
+
+def compare_rows(runs: list[tuple[Scenario, dict[str, ClosedLoopResult]]]) -> list[dict]:
+    """Rows of the cross-scenario table: scenario, vehicle, controller, every metric."""
+    rows = []
+    for scenario, results in runs:
+        for row in metrics_rows(results):
+            statuses = results[row["controller"]].series["solver_status"]
+            not_ok = int(np.count_nonzero(statuses != "ok"))
+            rows.append(
+                {
+                    "scenario": scenario.name,
+                    "vehicle": "truck" if scenario.heavy else "car",
+                    **row,
+                    "not_ok_samples": not_ok,
+                }
+            )
+    return rows
+
+
+def compare_figure(rows: list[dict]) -> Figure:
+    """Grouped bars of the headline metrics per scenario and controller."""
+    scenarios = list(dict.fromkeys(r["scenario"] for r in rows))
+    controllers = list(dict.fromkeys(r["controller"] for r in rows))
+    fig = Figure(figsize=(10.0, 2.6 * len(METRIC_LABELS)), layout="constrained")
+    axes = fig.subplots(len(METRIC_LABELS), 1, sharex=True)
+    width = 0.8 / max(len(controllers), 1)
+    x = np.arange(len(scenarios))
+    for ax, (metric, label) in zip(axes, METRIC_LABELS.items()):
+        for i, controller in enumerate(controllers):
+            values = [
+                next((r[metric] for r in rows if r["scenario"] == s and r["controller"] == controller), math.nan)
+                for s in scenarios
+            ]
+            ax.bar(
+                x + (i - (len(controllers) - 1) / 2) * width,
+                values,
+                width,
+                label=controller,
+                color=COLORS.get(controller),
+            )
+        ax.set_ylabel(label)
+        ax.grid(True, axis="y", alpha=0.3)
+        if metric == "solve_time_median_ms":
+            ax.set_yscale("log")
+    axes[0].legend(ncols=len(controllers), fontsize="small")
+    axes[-1].set_xticks(x, scenarios, rotation=20, ha="right")
+    return fig
+
+
+def write_compare(out_dir: str | Path, runs: list[tuple[Scenario, dict[str, ClosedLoopResult]]]) -> list[Path]:
+    """Write ``compare.csv``, ``compare.md`` and ``compare.png`` (per-scenario folders written by the caller)."""
+    out = Path(out_dir)
+    rows = compare_rows(runs)
+    header = ["scenario", "vehicle", "controller", *METRIC_NAMES, "not_ok_samples"]
+    written = [write_text(out / "compare.csv", _csv([[_fmt(r[c]) for c in header] for r in rows], header))]
+    columns = [
+        "scenario",
+        "controller",
+        "rms_speed_error_mps",
+        "max_speed_error_mps",
+        "rms_jerk_mps3",
+        "comfort_violations",
+        "fuel_l_per_100km",
+        "solve_time_median_ms",
+        "solve_time_p99_ms",
+        "fallbacks",
+        "not_ok_samples",
+    ]
+    text = (
+        "# MPC vs PI vs LPF across the bundled closed-loop scenarios\n\nWritten by `speedmpc compare`; "
+        "one folder per scenario holds its time series, metrics and figures. `not_ok_samples` counts samples "
+        "whose status was not `ok`: failed MPC solves (each replaced by a counted fallback) and, for the LPF, "
+        "samples at which the vehicle cannot deliver the LPF's trajectory (the LPF knows no vehicle forces).\n\n"
+        + _markdown_metrics(rows, columns)
+    )
+    written.append(write_text(out / "compare.md", text))
+    written.append(save_figure(compare_figure(rows), out / "compare.png", dpi=110))
+    return written

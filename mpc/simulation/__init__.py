@@ -1,0 +1,1 @@
+"""Closed-loop simulation: a controller on the plant, its metrics, long drives in segments, scenario runs."""

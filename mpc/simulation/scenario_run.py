@@ -1,0 +1,84 @@
+"""Run a scenario: each controller it names in closed loop (the LPF costed on the vehicle), or its open-loop runs."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from speedmpc.models.constants import KMH
+from speedmpc.models.dynamics import VehicleModel, build_vehicle
+from speedmpc.models.simulate import SimulationResult, simulate
+from speedmpc.models.trim import cruise_point
+from speedmpc.mpc.controllers.lpf.costing import run_lpf
+from speedmpc.mpc.controllers.lpf.laws import ThesisLPF, simulate_lpf
+from speedmpc.mpc.controllers.registry import build_controller, lpf_settings
+from speedmpc.mpc.simulation.closed_loop import run_closed_loop
+from speedmpc.scenarios.errors import ScenarioFileError
+from speedmpc.scenarios.scenario import CONTROLLERS, Scenario
+
+
+def run_scenario(
+    scenario: Scenario, controllers: list[str] | None = None, progress: Callable[[str, int, int], None] | None = None
+) -> dict:
+    """Run a scenario's controllers (closed loop) or its open-loop runs.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    controllers : list of str, optional
+        Subset of the scenario's controllers to run (default: all it names).
+    progress : callable, optional
+        ``progress(label, done, total)`` during long runs.
+
+    Returns
+    -------
+    dict
+        Controller name to :class:`ClosedLoopResult`; for an open-loop scenario, run label
+        to ``(SimulationResult, LpfResult)``.
+    """
+    model = build_vehicle(scenario.vehicle)
+    if scenario.kind == "open_loop":
+        return _run_open_loop(scenario, model)
+    names = list(scenario.controllers) if controllers is None else controllers
+    for name in names:
+        if name not in CONTROLLERS:
+            raise ScenarioFileError(
+                scenario.path, "controllers", name, f"unknown controller; choose from {list(CONTROLLERS)}"
+            )
+        if name not in scenario.controllers:
+            raise ScenarioFileError(
+                scenario.path,
+                "controllers",
+                name,
+                f"not configured in this scenario; it has {list(scenario.controllers)}",
+            )
+    case = scenario.driving_case()
+    results = {}
+    for name in names:
+        report = (lambda done, total, label=name: progress(label, done, total)) if progress else None
+        if name == "lpf":
+            results[name] = run_lpf(model, case, lpf_settings(scenario, scenario.controllers[name]))
+            continue
+        results[name] = run_closed_loop(model, build_controller(scenario, model, name), case, progress=report)
+    return results
+
+
+def _run_open_loop(scenario: Scenario, model: VehicleModel) -> dict[str, tuple[SimulationResult, object]]:
+    runs = scenario.open_loop
+    lpf = ThesisLPF.truck() if scenario.heavy else ThesisLPF.car()
+    results = {}
+    if not runs.ranges:
+        plant = simulate(model, scenario.duration, throttle=runs.throttle, load0=0.0)
+        results["full"] = (plant, simulate_lpf(lpf, runs.lpf_desired_speed, scenario.duration))
+        return results
+    for v_from, v_to in runs.ranges:
+        label = f"{v_from / KMH:g}-{v_to / KMH:g}"
+        if v_from > 0:
+            op = cruise_point(model, v_from)
+            gear, load = op.gear, op.load
+        else:
+            gear, load = model.params.launch.start_gear, 0.0
+        plant = simulate(
+            model, scenario.duration, throttle=runs.throttle, speed0=v_from, load0=load, gear0=gear, stop_speed=v_to
+        )
+        results[label] = (plant, simulate_lpf(lpf, v_to, scenario.duration, speed0=v_from))
+    return results

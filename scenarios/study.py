@@ -1,0 +1,412 @@
+"""Study files (TOML): base scenarios swept over a grid and/or Monte-Carlo draws.
+
+A study has one or more ``[[part]]`` tables. Each names a base scenario (bundled name or
+a path relative to the study file) and varies parameters of it over a full-factorial
+``grid`` (lists of values) and/or ``monte_carlo`` draws (``samples`` draws from the
+distributions of ``[part.monte_carlo.draw]``, reproducible from ``seed``). Every grid point
+or draw is run with each of the study's controllers; one run is one scenario point and one
+controller. Example::
+
+    description = "Car: payload and grade, MPC vs PI vs LPF"
+    controllers = ["mpc", "pi", "lpf"]   # default: those the base scenario configures
+    duration = 40.0                      # optional: overrides every base scenario's duration
+
+    [[part]]
+    scenario = "car_steps"
+    grid = { payload_kg = [0, 300, 600], grade_pct = [0, 3] }
+
+    [[part]]
+    scenario = "truck_steps"
+    [part.grid]
+    payload_kg = [0, 20000]
+    mpc.horizon = [10, 20]
+    [part.monte_carlo]
+    samples = 4
+    seed = 1
+    [part.monte_carlo.draw]
+    body.drag_coefficient = { normal = [0.6, 0.03] }
+    headwind_mps = { uniform = [-3, 3] }
+
+Parameters (file units, as in scenario and vehicle files):
+
+* scenario: ``payload_kg``, ``grade_pct`` (a constant grade over the whole road),
+  ``headwind_mps`` (constant), ``speed_kmh`` (a constant reference, which is also the
+  initial speed), ``vehicle`` (bundled name or path; grid only);
+* vehicle: ``<section>.<field>`` of a vehicle file, e.g. ``body.drag_coefficient``,
+  ``body.rolling_coefficient`` (a swept value is checked like a file value, except against
+  the field's documented range: it is the study's assumption, not the file's);
+* controllers: ``mpc.<setting>``, ``pi.<setting>``, ``lpf.<setting>`` as in the scenario's
+  controller tables (the controller must be configured in the base scenario).
+
+Distributions: ``uniform = [low, high]``, ``normal = [mean, std]``, ``choice = [a, b, ...]``.
+Every problem raises :class:`StudyFileError` naming the study file, the field, the value
+and what is allowed; every run's scenario is built and checked when the study is loaded.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import hashlib
+import itertools
+import json
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from speedmpc.models.errors import VehicleFileError
+from speedmpc.models.vehicle_file import SCHEMA, parse_vehicle, read_toml
+from speedmpc.scenarios.errors import ScenarioFileError, StudyFileError
+from speedmpc.scenarios.scenario import CONTROLLERS, Scenario, bundled_or_given_path, parse_scenario, scenario_path
+
+SCENARIO_PARAMETERS = ("payload_kg", "grade_pct", "headwind_mps", "speed_kmh", "vehicle")
+DISTRIBUTIONS = ("uniform", "normal", "choice")
+MAX_RUNS = 100_000
+"""Largest number of runs a study may expand to."""
+_TOP = {"description", "controllers", "duration", "part"}
+_PART = {"scenario", "grid", "monte_carlo"}
+_MONTE_CARLO = {"samples", "seed", "draw"}
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of a study: a scenario point and a controller, identified by ``key``.
+
+    Attributes
+    ----------
+    part : int
+        Index of the study part the run belongs to.
+    scenario_raw : dict
+        Content of the run's scenario file (the base with the parameters applied).
+    scenario_path : str
+        Path of the base scenario (relative vehicle paths are resolved from it).
+    vehicle_changes : dict
+        Vehicle-file fields set by the study, dotted name to file value.
+    controller : str
+        ``"mpc"``, ``"pi"`` or ``"lpf"``.
+    parameters : dict
+        The swept parameters of this run (file units), for tables and plots.
+    key : str
+        Hash of everything that determines the result (scenario content, vehicle changes,
+        controller): the run's name in the results store.
+    """
+
+    part: int
+    scenario_raw: dict
+    scenario_path: str
+    vehicle_changes: dict
+    controller: str
+    parameters: dict
+    key: str
+
+    def scenario(self) -> Scenario:
+        """The validated scenario of this run (vehicle changes applied)."""
+        return build_scenario(self.scenario_raw, self.scenario_path, self.vehicle_changes)
+
+
+@dataclass(frozen=True)
+class Study:
+    """A loaded study: its name, description and the runs it expands to."""
+
+    name: str
+    description: str
+    path: str
+    runs: tuple[RunSpec, ...]
+
+    @property
+    def parameter_names(self) -> list[str]:
+        """Names of all swept parameters, in order of first appearance."""
+        return list(dict.fromkeys(name for run in self.runs for name in run.parameters))
+
+
+def bundled_study_names() -> list[str]:
+    """Names of the study files shipped with speedmpc."""
+    folder = resources.files("speedmpc.scenarios") / "studies"
+    return sorted(p.name[: -len(".toml")] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def study_path(name_or_path: str | Path) -> Path:
+    """Path of a bundled study name, or the given path."""
+    return bundled_or_given_path(name_or_path, "studies", StudyFileError, "study")
+
+
+def run_key(scenario_raw: dict, vehicle_changes: dict, controller: str) -> str:
+    """Hash (SHA-256, 16 hex digits) of what determines a run's result."""
+    content = {"scenario": scenario_raw, "vehicle": vehicle_changes, "controller": controller}
+    text = json.dumps(content, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
+
+
+def build_scenario(scenario_raw: dict, path: str, vehicle_changes: dict) -> Scenario:
+    """Parse a scenario's content and apply vehicle-file changes (both fully validated)."""
+    scenario = parse_scenario(scenario_raw, path)
+    if not vehicle_changes:
+        return scenario
+    source = scenario.vehicle.source_file
+    raw = read_toml(Path(source), VehicleFileError)
+    for dotted, value in vehicle_changes.items():
+        section, name = dotted.split(".")
+        unit = SCHEMA[section][name].unit
+        entry = {"value": value, "basis": "assumed", "source": "value set by a study"}
+        if SCHEMA[section][name].kind != "text":
+            entry["unit"] = unit
+        raw[section][name] = entry
+    return dataclasses.replace(scenario, vehicle=parse_vehicle(raw, source))
+
+
+def load_study(name_or_path: str | Path, check_scenario: Callable[[Scenario], None] | None = None) -> Study:
+    """Load a study by bundled name or path, expand its runs and check every one of them.
+
+    Parameters
+    ----------
+    name_or_path : str or Path
+        Bundled study name or path to a study file.
+    check_scenario : callable, optional
+        ``check_scenario(scenario)`` for every run's scenario, raising
+        :class:`ScenarioFileError` for a bad controller setting (the controllers' own check,
+        :func:`speedmpc.mpc.controllers.registry.check_controller_tables`; this package does
+        not know the controllers).
+
+    Raises
+    ------
+    StudyFileError
+        For a malformed study, or a parameter value that makes a run's scenario invalid.
+    ScenarioFileError, VehicleFileError
+        If a base scenario (or its vehicle) is itself invalid.
+    """
+    path = study_path(name_or_path)
+    raw = read_toml(path, StudyFileError)
+    return parse_study(raw, path, check_scenario)
+
+
+def _fail(path, field, value, allowed):
+    raise StudyFileError(path, field, value, allowed)
+
+
+def _flatten(table: dict, prefix: str = "", leaf=lambda value: not isinstance(value, dict)) -> dict:
+    """``{"mpc": {"horizon": [..]}}`` to ``{"mpc.horizon": [..]}``, stopping where ``leaf`` holds.
+
+    An empty table is a leaf too, so that the caller rejects it rather than dropping it.
+    """
+    flat = {}
+    for key, value in table.items():
+        name = f"{prefix}{key}"
+        if leaf(value) or value == {}:
+            flat[name] = value
+        else:
+            flat.update(_flatten(value, f"{name}.", leaf))
+    return flat
+
+
+def _is_value(value) -> bool:
+    return isinstance(value, str) or (
+        isinstance(value, (int, float))
+        and not isinstance(value, bool)
+        and (isinstance(value, int) or math.isfinite(value))
+    )
+
+
+def _check_name(path, field, name, controllers: list[str]):
+    """Check that a parameter name is known and changes a run of the study."""
+    if name in SCENARIO_PARAMETERS:
+        return
+    head, _, tail = name.partition(".")
+    if head in CONTROLLERS and tail and "." not in tail:
+        users = {"pi": ("pi", "mpc")}.get(head, (head,))  # the MPC falls back on a PI tuned like the PI
+        if not set(users) & set(controllers):
+            _fail(path, field, name, f"changes no run: the study runs {controllers}")
+        return
+    if head in SCHEMA and tail in SCHEMA[head]:
+        return
+    if head in SCHEMA:
+        _fail(path, field, name, f"unknown vehicle field; '{head}' has {sorted(SCHEMA[head])}")
+    _fail(
+        path,
+        field,
+        name,
+        f"unknown parameter; allowed: {list(SCENARIO_PARAMETERS)}, '<section>.<field>' of a vehicle file "
+        f"(sections {sorted(SCHEMA)}) or '<controller>.<setting>' (controllers {list(CONTROLLERS)})",
+    )
+
+
+def _grid(path, part_field, grid, controllers) -> list[dict]:
+    flat = _flatten(grid)
+    axes = []
+    for name, values in flat.items():
+        field = f"{part_field}.grid.{name}"
+        _check_name(path, field, name, controllers)
+        if not isinstance(values, list) or not values:
+            _fail(path, field, values, "must be a non-empty list of values")
+        for i, value in enumerate(values):
+            if not _is_value(value):
+                _fail(path, f"{field}[{i}]", value, "must be a finite number or a string")
+        if len(set(map(repr, values))) != len(values):
+            _fail(path, field, values, "values must not repeat")
+        axes.append([(name, value) for value in values])
+    return [dict(point) for point in itertools.product(*axes)]
+
+
+def _draw(spec: dict, rng: np.random.Generator):
+    (kind, args), = spec.items()
+    if kind == "choice":
+        return args[int(rng.integers(len(args)))]
+    low, high = args
+    return float(rng.uniform(low, high) if kind == "uniform" else rng.normal(low, high))
+
+
+def _monte_carlo(path, part_field, table, controllers) -> list[dict]:
+    field = f"{part_field}.monte_carlo"
+    if not isinstance(table, dict):
+        _fail(path, field, table, "must be a table with 'samples', 'seed' and [draw]")
+    for key in table:
+        if key not in _MONTE_CARLO:
+            _fail(path, f"{field}.{key}", table[key], f"unknown key; allowed: {sorted(_MONTE_CARLO)}")
+    samples, seed = table.get("samples"), table.get("seed", 0)
+    if isinstance(samples, bool) or not isinstance(samples, int) or not 1 <= samples <= 10_000:
+        _fail(path, f"{field}.samples", samples, "must be an integer in [1, 10000]")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        _fail(path, f"{field}.seed", seed, "must be an integer >= 0")
+    draw = table.get("draw")
+    if not isinstance(draw, dict) or not draw:
+        _fail(path, f"{field}.draw", draw, "must be a table of parameter = { uniform|normal|choice = [...] }")
+    flat = _flatten(draw, leaf=lambda v: not isinstance(v, dict) or any(k in DISTRIBUTIONS for k in v))
+    for name, spec in flat.items():
+        entry = f"{field}.draw.{name}"
+        _check_name(path, entry, name, controllers)
+        if name == "vehicle":
+            _fail(path, entry, spec, "the vehicle can only be swept in a grid")
+        if not isinstance(spec, dict) or len(spec) != 1 or next(iter(spec)) not in DISTRIBUTIONS:
+            _fail(path, entry, spec, f"must be a table with exactly one of {list(DISTRIBUTIONS)}")
+        (kind, args), = spec.items()
+        if not isinstance(args, list) or not args or not all(_is_value(a) for a in args):
+            _fail(path, f"{entry}.{kind}", args, "must be a non-empty list of finite numbers or strings")
+        if kind != "choice":
+            if len(args) != 2 or not all(isinstance(a, (int, float)) for a in args):
+                _fail(path, f"{entry}.{kind}", args, "must be two numbers")
+            if kind == "uniform" and not args[0] < args[1]:
+                _fail(path, f"{entry}.{kind}", args, "must be [low, high] with low < high")
+            if kind == "normal" and not args[1] > 0:
+                _fail(path, f"{entry}.{kind}", args, "must be [mean, std] with std > 0")
+    rng = np.random.default_rng(seed)
+    return [{name: _draw(spec, rng) for name, spec in flat.items()} for _ in range(samples)]
+
+
+def apply_parameters(base: dict, parameters: dict, study_dir: Path) -> tuple[dict, dict]:
+    """The scenario content and vehicle changes of one point (parameters in file units)."""
+    raw = copy.deepcopy(base)
+    vehicle_changes = {}
+    for name, value in parameters.items():
+        head, _, tail = name.partition(".")
+        if name == "payload_kg":
+            raw["payload_kg"] = value
+        elif name == "grade_pct":
+            raw["road"] = {"grade": [[0.0, value]]}
+        elif name == "headwind_mps":
+            raw["wind"] = {"headwind_mps": value}
+        elif name == "speed_kmh":
+            raw["reference"] = {"speed_kmh": value}
+            raw["initial_speed_kmh"] = value
+        elif name == "vehicle":
+            is_path = isinstance(value, str) and (value.endswith(".toml") or "/" in value)
+            raw["vehicle"] = str((study_dir / value).resolve()) if is_path else value
+        elif head in CONTROLLERS:
+            raw.setdefault("controllers", {}).setdefault(head, {})[tail] = value
+        else:
+            vehicle_changes[name] = value
+    return raw, vehicle_changes
+
+
+def _part(path, index, part, top_controllers, duration, check_scenario) -> list[RunSpec]:
+    field = f"part[{index}]"
+    if not isinstance(part, dict):
+        _fail(path, field, part, "must be a table with 'scenario' and a grid and/or monte_carlo")
+    for key in part:
+        if key not in _PART:
+            _fail(path, f"{field}.{key}", part[key], f"unknown key; allowed: {sorted(_PART)}")
+    name = part.get("scenario")
+    if not isinstance(name, str) or not name.strip():
+        _fail(path, f"{field}.scenario", name, "must be a bundled scenario name or a path to a scenario file")
+    relative = (name.endswith(".toml") or "/" in name) and not Path(name).is_absolute()
+    try:
+        base_path = scenario_path(Path(path).parent / name if relative else name)
+        base = read_toml(base_path, ScenarioFileError)
+        base_scenario = parse_scenario(base, base_path)
+    except ScenarioFileError as exc:
+        _fail(path, f"{field}.scenario", name, f"its scenario is invalid: {exc}")
+    if base_scenario.kind != "closed_loop":
+        _fail(path, f"{field}.scenario", name, "must be a closed-loop scenario")
+    if duration is not None:
+        base = {**base, "duration": duration}
+    controllers = top_controllers or list(base_scenario.controllers)
+    for controller in controllers:
+        if controller not in base_scenario.controllers:
+            _fail(path, "controllers", controller, f"not configured in base scenario '{name}'")
+    grid = part.get("grid", {})
+    if not isinstance(grid, dict):
+        _fail(path, f"{field}.grid", grid, "must be a table of parameter = [values]")
+    points = _grid(path, field, grid, controllers) if grid else [{}]
+    if "monte_carlo" in part:
+        draws = _monte_carlo(path, field, part["monte_carlo"], controllers)
+        clash = set(points[0]) & set(draws[0])
+        if clash:
+            _fail(path, f"{field}.monte_carlo.draw", sorted(clash), "a parameter is either in the grid or drawn")
+        points = [{**p, **d} for p in points for d in draws]
+    if len(points) * len(controllers) > MAX_RUNS:
+        _fail(path, field, len(points), f"expands to more than {MAX_RUNS} runs")
+    runs = []
+    for point in points:
+        scenario_raw, vehicle_changes = apply_parameters(base, point, Path(path).parent)
+        try:
+            scenario = build_scenario(scenario_raw, str(base_path), vehicle_changes)
+            if check_scenario is not None:
+                check_scenario(scenario)
+        except (ScenarioFileError, VehicleFileError) as exc:
+            where = "grid" if not set(point) - set(_flatten(grid)) else "monte_carlo.draw"
+            _fail(path, f"{field}.{where}", point, f"makes the scenario invalid: {exc}")
+        for controller in controllers:
+            key = run_key(scenario_raw, vehicle_changes, controller)
+            runs.append(RunSpec(index, scenario_raw, str(base_path), vehicle_changes, controller, point, key))
+    return runs
+
+
+def parse_study(
+    raw: dict, path: str | Path = "<memory>", check_scenario: Callable[[Scenario], None] | None = None
+) -> Study:
+    """Validate a parsed study file and expand it into its runs (``check_scenario`` as in :func:`load_study`)."""
+    for key in raw:
+        if key not in _TOP:
+            _fail(path, key, raw[key], f"unknown key; allowed top-level keys: {sorted(_TOP)}")
+    description = raw.get("description")
+    if not isinstance(description, str) or not description.strip():
+        _fail(path, "description", description, "must be a non-empty string")
+    controllers = raw.get("controllers")
+    if controllers is not None:
+        if not isinstance(controllers, list) or not controllers:
+            _fail(path, "controllers", controllers, f"must be a non-empty list of {list(CONTROLLERS)}")
+        for name in controllers:
+            if name not in CONTROLLERS:
+                _fail(path, "controllers", name, f"unknown controller; choose from {list(CONTROLLERS)}")
+        if len(set(controllers)) != len(controllers):
+            _fail(path, "controllers", controllers, "must not repeat a controller")
+    duration = raw.get("duration")
+    if duration is not None and (
+        isinstance(duration, bool) or not isinstance(duration, (int, float)) or not 0 < duration <= 7 * 86400
+    ):
+        _fail(path, "duration", duration, "must be a number of seconds in (0, 604800]")
+    parts = raw.get("part")
+    if not isinstance(parts, list) or not parts:
+        _fail(path, "part", parts, "must be one or more [[part]] tables")
+    runs = [
+        run
+        for index, part in enumerate(parts)
+        for run in _part(path, index, part, controllers, duration, check_scenario)
+    ]
+    keys = [run.key for run in runs]
+    if len(set(keys)) != len(keys):
+        twice = sorted({k for k in keys if keys.count(k) > 1})
+        _fail(path, "part", twice, "two runs of the study are identical; remove the repeated point")
+    return Study(Path(str(path)).stem, description, str(path), tuple(runs))
