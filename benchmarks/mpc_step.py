@@ -28,7 +28,7 @@ from speedmpc.benchmarks.timing import timing_stats
 from speedmpc.models.constants import KMH
 from speedmpc.models.dynamics import VehicleModel
 from speedmpc.models.simulate import Profile
-from speedmpc.mpc.controllers.base import Command, Controller, Observation
+from speedmpc.mpc.controllers.base import OK, Command, Controller, Observation
 from speedmpc.mpc.controllers.nmpc.controller import MPCController, MPCSettings
 from speedmpc.mpc.controllers.pi.tuning import tune_pi
 from speedmpc.mpc.simulation.closed_loop import run_closed_loop
@@ -122,7 +122,7 @@ def speedmpc_variant(solver: str, symbolic: str = "SX") -> Callable[[StepProblem
             command = controller.step(observation)
             times.append(time.perf_counter() - start)
             commands.append((command.throttle, command.brake))
-            failed.append(command.status != "ok")
+            failed.append(command.status != OK)
         return VariantRun(np.array(times), np.array(commands), np.array(failed),
                           f"MPCController.step, solver={solver!r}, {symbolic} NLP, wall time per call")
 

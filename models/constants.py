@@ -1,4 +1,4 @@
-"""Physical constants (SI units), per SPEC §4."""
+"""Physical constants (SI units)."""
 
 GRAVITY = 9.81
 """Standard gravity [m/s²] (the thesis used 9.82165)."""

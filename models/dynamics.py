@@ -1,4 +1,4 @@
-"""The longitudinal vehicle model, written once in CasADi (SPEC §3).
+"""The longitudinal vehicle model, written once in CasADi (docs/physics.md).
 
 State ``x = [s, v, load]``: position [m], speed [m/s] and the engine load fraction that
 the throttle demand builds up through a first-order lag (turbo lag).
@@ -24,7 +24,7 @@ Forces, per driven vehicle (SI units):
 * ``m_eff dv/dt = F_t − F_a − F_r − F_g − F_b`` with ``m_eff = m + J_w/r² + c J_e (i_g i_f / r)²``,
   ``ds/dt = v``, ``dload/dt = (σ · throttle − load)/τ``; a vehicle at rest does not roll back.
 
-Corrections to the thesis (SPEC §3), applied here:
+Corrections to the thesis (docs/physics.md), applied here:
 
 1. Thesis Eq. 20 multiplies traction by the number of driven wheels; engine torque is
    split among the driven wheels, not multiplied, so the factor is dropped.

@@ -50,5 +50,25 @@ class VehicleFileError(InputFileError):
         super().__init__(path, field, value, allowed, kind="vehicle file")
 
 
+class SettingError(SpeedmpcError, ValueError):
+    """A setting (a field of a settings object, or an argument of a call) has an invalid value.
+
+    Parameters
+    ----------
+    owner : str
+        The settings class or call (``"MPCSettings"``, ``"tune_pi"``).
+    field : str
+        The offending setting.
+    value : object
+        The value given.
+    allowed : str
+        What would have been accepted.
+    """
+
+    def __init__(self, owner: str, field: str, value, allowed: str):
+        self.owner, self.field, self.value, self.allowed = owner, field, value, allowed
+        super().__init__(f"{owner}: {field} = {value!r}: {allowed}")
+
+
 class CompileError(SpeedmpcError, RuntimeError):
     """No C compiler was found, or it failed on the generated code."""

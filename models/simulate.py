@@ -162,7 +162,7 @@ def _as_function(value, name: str) -> Callable[[float], float]:
     raise ValueError(f"simulate: {name} = {value!r}: must be a number in [0, 1] or a function of time")
 
 
-class _Inputs:
+class StepInputs:
     """Throttle and brake of the steps ``0..n``, each evaluated once, in order, and checked.
 
     Constant inputs are checked once (by :func:`_as_function`) and filled in bulk.
@@ -230,6 +230,28 @@ def _power_of_two_at_most(m: int) -> int:
 
 def _power_of_two_at_least(m: int) -> int:
     return 1 << (m - 1).bit_length()
+
+
+@dataclass(frozen=True)
+class Advance:
+    """Where :meth:`Plant.advance` stopped.
+
+    Attributes
+    ----------
+    x : numpy.ndarray
+        State after the last step taken.
+    steps : int
+        Index of the step it stopped at (``n`` when finished).
+    status : str
+        ``"finished"`` (all steps), ``"stopped"`` (the stop speed was reached) or ``"failed"``.
+    message : str
+        Why it stopped early (``""`` when finished).
+    """
+
+    x: np.ndarray
+    steps: int
+    status: str
+    message: str = ""
 
 
 class Plant:
@@ -407,6 +429,118 @@ class Plant:
             raise ValueError("Plant.steps_with_outputs: needs a compiled plant (method 'rk', compiled=True)")
         states, outputs = self._rk_steps(x, np.asarray(controls, dtype=float), payload, ratio, shift_factor, times)
         return states, np.vstack([np.full(len(states), float(gear)), outputs[:, : len(states)]])
+
+    def advance(
+        self,
+        x,
+        gearbox: Gearbox,
+        inputs: StepInputs,
+        n: int,
+        payload: float,
+        t0: float = 0.0,
+        *,
+        start: int = 0,
+        first_chunk: int = FIRST_CHUNK,
+        power_of_two_chunks: bool = True,
+        replay_last: bool = True,
+        stop_speed: float | None = None,
+        record: Callable | None = None,
+    ) -> Advance:
+        """Integrate the steps ``start .. n - 1`` of ``inputs`` from ``x``, the gearbox shifting between steps.
+
+        Chunks of steps are integrated with the gear held (:meth:`steps`), the gearbox is
+        replayed over their states (:meth:`speedmpc.models.gears.Gearbox.replay`), and at the
+        first step where it changes gear or shift factor (or the stop speed is reached, or a
+        state is not finite) the states after it are dropped and the next chunk starts there.
+
+        Parameters
+        ----------
+        x : numpy.ndarray
+            State ``[s, v, load]`` at the start.
+        gearbox : Gearbox
+            Updated in place.
+        inputs : StepInputs
+            Throttle and brake of each step (and of step ``n``, for the gearbox update after the last).
+        n : int
+            Index of the step to stop before.
+        payload : float
+            Extra mass [kg].
+        t0 : float
+            Time [s] of step 0 (step ``k`` starts at ``t0 + k dt``).
+        start : int
+            Index of the first step, at which ``x`` is.
+        first_chunk : int
+            Steps of the first integrator call; the chunks double from there while the gear is held.
+        power_of_two_chunks : bool
+            Round the chunks of the virtual machine (not compiled) down to powers of two, so that
+            few many-step functions are built; a caller whose chunks have few lengths anyway (a
+            closed loop's sample) may integrate any length in one call.
+        replay_last : bool
+            Update the gearbox after the last step too (``False``: the caller updates it later,
+            with the input of the step that follows, as a closed loop does at its next sample).
+        stop_speed : float, optional
+            Stop after the first step whose speed reaches it.
+        record : callable, optional
+            ``record(k, j, states, outputs, gear, ratio, factor)`` for the steps ``k .. j - 1``
+            taken with one held gear: ``states[: j - k]`` are the states after them, ``outputs``
+            (compiled plants, else ``None``) the model outputs at their starts; the gearbox
+            is already updated after step ``j - 1``.
+
+        Returns
+        -------
+        Advance
+        """
+        dt, k, chunk = self.dt, start, first_chunk
+        status, message = "finished", ""
+        while status == "finished" and k < n:
+            m = inputs.valid_steps(k, min(chunk, n - k))
+            if power_of_two_chunks and not self.compiled:
+                m = _power_of_two_at_most(m)
+            gear, ratio, factor = gearbox.gear, gearbox.ratio, gearbox.shift_factor
+            chunk_outputs = None
+            try:
+                times = t0 + np.arange(k, k + m) * dt
+                if self.compiled:
+                    states, chunk_outputs = self.steps_with_outputs(
+                        x, inputs.controls(k, m), payload, ratio, factor, times, gear
+                    )
+                else:
+                    states = self.steps(x, inputs.controls(k, m), payload, ratio, factor, times)
+            except RuntimeError as exc:
+                if m > 1:
+                    chunk = m // 2  # find the failing step by bisection
+                    continue
+                status, message = "failed", f"integration failed at t = {t0 + k * dt:.3f} s: {exc}"
+                break
+            finite = len(states) if np.all(np.isfinite(states[-1])) else len(states) - 1
+            speeds, stop_at = states[:finite, 1], None  # the gearbox is updated with the speed after each step
+            if stop_speed is not None and np.any(speeds >= stop_speed):
+                stop_at = int(np.argmax(speeds >= stop_speed)) + 1
+                speeds = speeds[:stop_at]
+            held_last = not replay_last and len(speeds) > 0 and k + len(speeds) == n
+            replayed = speeds[:-1] if held_last else speeds
+            valid = inputs.valid_steps(k + 1, len(replayed))
+            used, changed = gearbox.replay(replayed[:valid], inputs.throttle_values(k + 1, valid), dt)
+            if held_last and not changed and used == len(replayed):
+                used = len(speeds)  # the last step, whose gearbox update the caller makes later
+            j = k + used
+            if used == stop_at:
+                status, message, changed = "stopped", f"reached {stop_speed} m/s", False
+            elif not changed and used < len(speeds):
+                inputs.throttle(j + 1)  # raises the input's error
+            elif not changed and finite < len(states):
+                status, message = "failed", f"non-finite state at t = {t0 + j * dt + dt:.3f} s"
+            if j > k:
+                if record is not None:
+                    record(k, j, states, chunk_outputs, gear, ratio, factor)
+                x = states[j - k - 1]
+            if changed:
+                # up to the first step the gearbox may change at, as a power of two (one compiled call)
+                chunk = min(_power_of_two_at_least(max(FIRST_CHUNK, gearbox.quiet_steps(dt) + 1)), LONGEST_CHUNK)
+            elif j - k == m:
+                chunk = min(2 * chunk, LONGEST_CHUNK)
+            k = j
+        return Advance(np.asarray(x), k, status, message)
 
     def _rk_steps(self, x, controls, payload, ratio, shift_factor, times):
         """States as :meth:`steps` returns them, and the outputs but the gear at the steps' starts (compiled only)."""
@@ -619,7 +753,7 @@ def simulate(
         raise ValueError(f"simulate: duration = {duration!r}: must be a positive number of seconds")
     plant = Plant(model, dt, method, grade, wind, rk_substeps, tolerance, compiled)
     n = int(math.ceil(duration / dt - 1e-9))
-    inputs = _Inputs(throttle, brake, dt, n)
+    inputs = StepInputs(throttle, brake, dt, n)
     p = model.params
     u0 = inputs.throttle(0)
     if fixed_gear is not None:
@@ -640,54 +774,18 @@ def simulate(
         status, message, last = "stopped", f"reached {stop_speed} m/s", 0
     outputs = np.zeros((len(OUTPUT_NAMES), n + 1))
     have_outputs = np.zeros(n + 1, dtype=bool)  # compiled: the samples a used step gave the outputs of
-    k, chunk = 0, FIRST_CHUNK
-    while status == "finished" and k < n:
-        # integrate a chunk of steps with the gear held, then replay the gearbox over its states
-        m = inputs.valid_steps(k, min(chunk, n - k))
-        if not plant.compiled:  # the virtual machine's many-step functions are built for powers of two
-            m = _power_of_two_at_most(m)
-        gear, ratio, factor = gearbox.gear, gearbox.ratio, gearbox.shift_factor
-        try:
-            times = np.arange(k, k + m) * dt
-            if plant.compiled:
-                states, chunk_outputs = plant.steps_with_outputs(
-                    x, inputs.controls(k, m), payload, ratio, factor, times, gear
-                )
-            else:
-                states = plant.steps(x, inputs.controls(k, m), payload, ratio, factor, times)
-        except RuntimeError as exc:
-            if m > 1:
-                chunk = m // 2  # find the failing step by bisection
-                continue
-            status, message, last = "failed", f"integration failed at t = {k * dt:.3f} s: {exc}", k
-            break
-        finite = len(states) if np.all(np.isfinite(states[-1])) else len(states) - 1
-        speeds, stop_at = states[:finite, 1], None  # the gearbox is updated with the speed after each step
-        if stop_speed is not None and np.any(speeds >= stop_speed):
-            stop_at = int(np.argmax(speeds >= stop_speed)) + 1
-            speeds = speeds[:stop_at]
-        valid = inputs.valid_steps(k + 1, len(speeds))
-        used, changed = gearbox.replay(speeds[:valid], inputs.throttle_values(k + 1, valid), dt)
-        j = k + used
-        if used == stop_at:
-            status, message, last, changed = "stopped", f"reached {stop_speed} m/s", j, False
-        elif not changed and used < len(speeds):
-            inputs.throttle(j + 1)  # raises the input's error
-        elif not changed and finite < len(states):
-            status, message, last = "failed", f"non-finite state at t = {j * dt + dt:.3f} s", j
-        if j > k:
-            if plant.compiled:  # the outputs at the samples the used steps start from
-                outputs[:, k:j], have_outputs[k:j] = chunk_outputs[:, : j - k], True
-            xs[k + 1 : j + 1] = states[: j - k]
-            gears[k + 1 : j + 1], ratios[k + 1 : j + 1], factors[k + 1 : j + 1] = gear, ratio, factor
-            gears[j], ratios[j], factors[j] = gearbox.gear, gearbox.ratio, gearbox.shift_factor
-            x = states[j - k - 1]
-        if changed:
-            # up to the first step the gearbox may change at, as a power of two (one compiled call)
-            chunk = min(_power_of_two_at_least(max(FIRST_CHUNK, gearbox.quiet_steps(dt) + 1)), LONGEST_CHUNK)
-        elif j - k == m:
-            chunk = min(2 * chunk, LONGEST_CHUNK)
-        k = j
+
+    def record(k, j, states, chunk_outputs, gear, ratio, factor):
+        if chunk_outputs is not None:  # the outputs at the samples the used steps start from
+            outputs[:, k:j], have_outputs[k:j] = chunk_outputs[:, : j - k], True
+        xs[k + 1 : j + 1] = states[: j - k]
+        gears[k + 1 : j + 1], ratios[k + 1 : j + 1], factors[k + 1 : j + 1] = gear, ratio, factor
+        gears[j], ratios[j], factors[j] = gearbox.gear, gearbox.ratio, gearbox.shift_factor
+
+    if status == "finished":
+        run = plant.advance(x, gearbox, inputs, n, payload, stop_speed=stop_speed, record=record)
+        status, last = run.status, run.steps
+        message = run.message or message
     sl = slice(0, last + 1)
     xs, us, gears, ratios, factors = xs[sl], inputs.controls(0, last + 1), gears[sl], ratios[sl], factors[sl]
     t = np.arange(last + 1) * dt

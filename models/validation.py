@@ -1,4 +1,4 @@
-"""Open-loop validation runs against the real-world figures of SPEC §5.
+"""Open-loop validation runs against the real-world figures of docs/validation.md.
 
 The runs reproduce the thesis's open-loop experiments: full throttle from standstill with
 the engine load starting from zero, the pedal stamped on (thesis Fig. 24-27), and the
@@ -25,7 +25,7 @@ FULL_THROTTLE_DURATION = {"car": 150.0, "truck": 150.0}
 
 @dataclass(frozen=True)
 class Reference:
-    """One row of SPEC §5: a figure with its real-world and thesis values (``nan`` = none)."""
+    """One validation row (docs/validation.md): a figure with its real-world and thesis values (``nan`` = none)."""
 
     vehicle: str
     figure: str
@@ -148,7 +148,7 @@ def held_gear_time(model: VehicleModel, figure: str) -> tuple[float, int]:
 def validate_vehicle(
     model: VehicleModel, vehicle: str, method: str = "rk", references: tuple[Reference, ...] | None = None
 ):
-    """Compute the SPEC §5 rows of one vehicle class (``"car"`` or ``"truck"``).
+    """Compute the validation rows of one vehicle class (``"car"`` or ``"truck"``).
 
     Parameters
     ----------

@@ -18,14 +18,13 @@ the value and what is allowed.
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 
 from speedmpc.models.constants import RPM
-from speedmpc.models.errors import InputFileError, VehicleFileError
+from speedmpc.models.errors import VehicleFileError
+from speedmpc.models.files import bundled_names, bundled_or_given_path, read_toml
 from speedmpc.models.params import (
     Body,
     Brakes,
@@ -40,12 +39,163 @@ from speedmpc.models.params import (
 )
 
 BASES = ("thesis", "datasheet", "physical", "assumed", "reconstructed", "calibrated", "derived")
-_ENTRY_KEYS = {"value", "unit", "basis", "source", "thesis_value", "range"}
+
+
+@dataclass(frozen=True)
+class FieldDoc:
+    """Declarative definition of one key of an input file: what the loader accepts and the reference shows.
+
+    The loaders take the keys they accept from tuples of these (:func:`table_keys`), so a key
+    cannot be accepted without being documented. Number bounds, where given, are the ones the
+    loader checks.
+
+    Attributes
+    ----------
+    name : str
+        Dotted name, e.g. ``"reference.speed_kmh"``; a table is named like a key.
+    meaning : str
+        What the key means (one or two sentences).
+    kind : str
+        ``number``, ``integer``, ``text``, ``bool``, ``list``, ``pairs``, ``table`` or ``tables``
+        (an array of tables).
+    unit : str
+        Unit in the file (``km/h``, ``%``, ``s``, ...), ``-`` where there is none.
+    allowed : str
+        Allowed values beyond the bounds, in words (may be empty).
+    required : bool
+        Whether the key must be given.
+    default : object
+        Value used when the key is absent (``None``: no single value, see ``default_note``).
+    default_note : str
+        The default in words, where it is not a single value or needs explaining.
+    low, high : float or None
+        Bounds the loader checks for a number, in file units.
+    low_open : bool
+        Whether ``low`` itself is excluded.
+    """
+
+    name: str
+    meaning: str
+    kind: str = "number"
+    unit: str = "-"
+    allowed: str = ""
+    required: bool = True
+    default: object = None
+    default_note: str = ""
+    low: float | None = None
+    high: float | None = None
+    low_open: bool = False
+
+    @property
+    def allowed_text(self) -> str:
+        """The allowed values in words: the bounds (as the loader reports them) and ``allowed``."""
+        parts = []
+        if self.low is not None and self.high is not None:
+            parts.append(f"{'(' if self.low_open else '['}{self.low:g}, {self.high:g}]")
+        elif self.low is not None:
+            parts.append(f"{'>' if self.low_open else '>='} {self.low:g}")
+        elif self.high is not None:
+            parts.append(f"<= {self.high:g}")
+        if self.allowed:
+            parts.append(self.allowed)
+        return "; ".join(parts)
+
+    @property
+    def default_text(self) -> str:
+        """The default in words: ``required``, the value, and/or ``default_note``."""
+        if self.required:
+            return "required"
+        value = "" if self.default is None else _toml_value(self.default)
+        return " ".join(x for x in (value, self.default_note) if x) or "none"
+
+
+def _toml_value(value) -> str:
+    if isinstance(value, bool):
+        return "`true`" if value else "`false`"
+    if isinstance(value, str):
+        return f'`"{value}"`'
+    return f"`{value!r}`"
+
+
+def table_keys(fields, table: str = "") -> set[str]:
+    """The keys a table accepts: the names of ``fields`` one level below ``table`` (``""``: top level)."""
+    prefix = f"{table}." if table else ""
+    return {f.name[len(prefix) :] for f in fields if f.name.startswith(prefix) and "." not in f.name[len(prefix) :]}
+
+
+FILE_FIELDS = (
+    FieldDoc("name", "Name of the vehicle, shown in tables and plots.", kind="text", allowed="non-empty string"),
+    FieldDoc("description", "One line on what the vehicle is.", kind="text", allowed="non-empty string"),
+    FieldDoc(
+        "calibration",
+        "Which validation rows the calibrated parameters were fitted to, and how to reproduce the fit.",
+        kind="table",
+        required=False,
+        default_note='none; required when any parameter has `basis = "calibrated"`',
+    ),
+    FieldDoc(
+        "calibration.fitted_figures",
+        "Names of the validation rows the calibrated values were fitted to (every other row is a check only).",
+        kind="list",
+        allowed="non-empty list of non-empty strings",
+    ),
+    FieldDoc(
+        "calibration.command",
+        "The command that reproduces the calibration.",
+        kind="text",
+        allowed="non-empty string",
+    ),
+)
+"""Top-level keys and the ``[calibration]`` table of a vehicle file (sections are in :data:`SCHEMA`)."""
+
+ENTRY_FIELDS = (
+    FieldDoc("value", "The value, in the field's unit.", kind="number", allowed="as the field requires"),
+    FieldDoc(
+        "unit",
+        "The field's unit, exactly as listed for it (a check that the value is in the expected unit).",
+        kind="text",
+        required=False,
+        default_note="required on every field except text fields, which take none",
+    ),
+    FieldDoc(
+        "basis",
+        "Where the value comes from: `physical` replaces an implausible thesis value, `calibrated` was fitted to "
+        "validation rows.",
+        kind="text",
+        allowed="one of " + ", ".join(f"`{b}`" for b in BASES),
+    ),
+    FieldDoc(
+        "source",
+        "Citation or reasoning for the value.",
+        kind="text",
+        allowed="non-empty string",
+    ),
+    FieldDoc(
+        "thesis_value",
+        "The thesis's value that this one replaces.",
+        kind="number",
+        required=False,
+        default_note='none; required with `basis = "physical"`',
+    ),
+    FieldDoc(
+        "range",
+        "Documented physical range `[low, high]` (file units); the value must lie inside.",
+        kind="list",
+        allowed="`[low, high]`, low <= high; only on a single number",
+        required=False,
+        default_note='none; required with `basis = "calibrated"`',
+    ),
+)
+"""Keys of the inline table that carries every vehicle-file parameter."""
 
 
 @dataclass(frozen=True)
 class _Field:
-    """Schema of one file field: its type, unit, SI scale and value checks."""
+    """Schema of one file field: its type, unit, SI scale, value checks and meaning.
+
+    ``meaning`` and ``rule`` (cross-field rules checked by :func:`consistency_problem`) are
+    shown in the vehicle-file reference; ``allowed_text`` states the value checks in words.
+    """
 
     kind: str  # "number", "numbers", "text", "integer"
     unit: str = "-"
@@ -53,24 +203,64 @@ class _Field:
     check: Callable[[object], str | None] | None = None
     choices: tuple[str, ...] = ()
     required: bool = True
+    meaning: str = ""
+    rule: str = ""
+    default_note: str = ""
+
+    @property
+    def allowed_text(self) -> str:
+        """Allowed values in words: the choices or the value check, then the cross-field rule."""
+        parts = []
+        if self.choices:
+            parts.append("one of " + ", ".join(f'`"{c}"`' for c in self.choices))
+        if self.check is not None:
+            parts.append(getattr(self.check, "allowed", ""))
+        if self.rule:
+            parts.append(self.rule)
+        return "; ".join(p for p in parts if p)
+
+    @property
+    def default_text(self) -> str:
+        """``required``, or what an absent optional field means."""
+        return "required" if self.required else (self.default_note or "none")
 
 
+def _allows(text):
+    """Mark a value check with the allowed values in words (for the reference)."""
+
+    def mark(check):
+        check.allowed = text
+        return check
+
+    return mark
+
+
+@_allows("> 0")
 def _positive(v):
     return None if v > 0 else "must be > 0"
 
 
+@_allows(">= 0")
 def _non_negative(v):
     return None if v >= 0 else "must be >= 0"
 
 
+@_allows("(0, 1]")
 def _unit_interval(v):
     return None if 0 < v <= 1 else "must be in (0, 1]"
 
 
+@_allows("[0, 1]")
 def _closed_unit_interval(v):
     return None if 0 <= v <= 1 else "must be in [0, 1]"
 
 
+@_allows(">= 1")
+def _at_least_one(v):
+    return None if v >= 1 else "must be >= 1"
+
+
+@_allows("`[at 0 throttle, at full throttle]`, positive, not decreasing")
 def _pair_non_decreasing_positive(v):
     if len(v) != 2:
         return "must be a list of 2 numbers: [at 0 throttle, at full throttle]"
@@ -80,6 +270,7 @@ def _pair_non_decreasing_positive(v):
 
 
 def _increasing(min_len):
+    @_allows(f"at least {min_len} numbers, strictly increasing")
     def check(v):
         if len(v) < min_len:
             return f"must hold at least {min_len} numbers"
@@ -90,6 +281,7 @@ def _increasing(min_len):
     return check
 
 
+@_allows("at least 1 ratio, all > 0, strictly decreasing (first gear first)")
 def _ratios(v):
     if len(v) < 1:
         return "must hold at least 1 gear ratio"
@@ -100,6 +292,7 @@ def _ratios(v):
     return None
 
 
+@_allows("at least 4 points, all >= 0")
 def _torques(v):
     if len(v) < 4:
         return "must hold at least 4 torque points"
@@ -108,6 +301,7 @@ def _torques(v):
     return None
 
 
+@_allows("at least 2 numbers in [0, 1], strictly increasing")
 def _speed_ratio(v):
     if len(v) < 2:
         return "must hold at least 2 numbers"
@@ -116,91 +310,222 @@ def _speed_ratio(v):
     return _increasing(2)(v)
 
 
+@_allows("at least 2 numbers, all > 0")
 def _positive_list(v):
     if len(v) < 2 or any(x <= 0 for x in v):
         return "must hold at least 2 numbers, all > 0"
     return None
 
 
+_TC_ONLY = 'none; required with `device = "torque_converter"`, not allowed with `"clutch"`'
+
 SCHEMA: dict[str, dict[str, _Field]] = {
     "body": {
-        "mass": _Field("number", "kg", check=_positive),
-        "frontal_area": _Field("number", "m^2", check=_positive),
-        "drag_coefficient": _Field("number", "-", check=_positive),
-        "rolling_coefficient": _Field("number", "-", check=_non_negative),
-        "wheelbase": _Field("number", "m", check=_positive),
-        "cg_height": _Field("number", "m", check=_non_negative),
+        "mass": _Field("number", "kg", check=_positive, meaning="Vehicle mass without payload."),
+        "frontal_area": _Field("number", "m^2", check=_positive, meaning="Frontal area A."),
+        "drag_coefficient": _Field("number", "-", check=_positive, meaning="Aerodynamic drag coefficient C_d."),
+        "rolling_coefficient": _Field(
+            "number", "-", check=_non_negative, meaning="Rolling-resistance coefficient C_r."
+        ),
+        "wheelbase": _Field("number", "m", check=_positive, meaning="Axle-to-axle distance, for load transfer."),
+        "cg_height": _Field(
+            "number", "m", check=_non_negative, meaning="Height of the centre of gravity, for load transfer."
+        ),
     },
     "tyres": {
-        "radius": _Field("number", "m", check=_positive),
-        "friction_coefficient": _Field("number", "-", check=_positive),
-        "wheel_inertia": _Field("number", "kg m^2", check=_non_negative),
-        "driven_axle": _Field("text", choices=("all", "rear", "front")),
-        "driven_load_fraction": _Field("number", "-", check=_unit_interval),
+        "radius": _Field("number", "m", check=_positive, meaning="Static loaded tyre radius r."),
+        "friction_coefficient": _Field(
+            "number", "-", check=_positive, meaning="Peak tyre-road friction μ: a traction limit, not a resistance."
+        ),
+        "wheel_inertia": _Field("number", "kg m^2", check=_non_negative, meaning="Sum of the inertias of all wheels."),
+        "driven_axle": _Field("text", choices=("all", "rear", "front"), meaning="Which wheels are driven."),
+        "driven_load_fraction": _Field(
+            "number",
+            "-",
+            check=_unit_interval,
+            meaning="Static share of the vehicle weight on the driven wheels (sets the traction limit).",
+            rule='must be 1 when `driven_axle = "all"`',
+        ),
     },
     "driveline": {
-        "gear_ratios": _Field("numbers", "-", check=_ratios),
-        "final_drive": _Field("number", "-", check=_positive),
-        "efficiency": _Field("number", "-", check=_unit_interval),
-        "engine_inertia": _Field("number", "kg m^2", check=_non_negative),
+        "gear_ratios": _Field(
+            "numbers", "-", check=_ratios, meaning="Gearbox ratios i_g, first gear first; their number is the gears'."
+        ),
+        "final_drive": _Field("number", "-", check=_positive, meaning="Final-drive ratio i_f."),
+        "efficiency": _Field("number", "-", check=_unit_interval, meaning="Driveline efficiency η."),
+        "engine_inertia": _Field("number", "kg m^2", check=_non_negative, meaning="Engine (flywheel) inertia."),
     },
     "engine": {
-        "curve_speeds": _Field("numbers", "rpm", RPM, check=_increasing(4)),
-        "curve_torques": _Field("numbers", "N m", check=_torques),
-        "reconstructed_from_speed": _Field("number", "rpm", RPM, check=_non_negative),
-        "max_fit_deviation": _Field("number", "N m", check=_positive),
-        "idle_speed": _Field("number", "rpm", RPM, check=_positive),
-        "cutoff_speed": _Field("number", "rpm", RPM, check=_positive),
-        "friction_torque_idle": _Field("number", "N m", check=_non_negative),
-        "friction_torque_cutoff": _Field("number", "N m", check=_non_negative),
-        "torque_time_constant": _Field("number", "s", check=_positive),
+        "curve_speeds": _Field(
+            "numbers",
+            "rpm",
+            RPM,
+            check=_increasing(4),
+            meaning="Engine speeds of the full-load torque curve's points.",
+            rule="first point at most 1.5 x `engine.idle_speed`, last point at `engine.cutoff_speed`",
+        ),
+        "curve_torques": _Field(
+            "numbers",
+            "N m",
+            check=_torques,
+            meaning="Full-load torque at `curve_speeds`.",
+            rule="as many points as `engine.curve_speeds`, one positive, the last (the cut-off) 0",
+        ),
+        "reconstructed_from_speed": _Field(
+            "number",
+            "rpm",
+            RPM,
+            check=_non_negative,
+            meaning="Curve points at or above this speed are reconstructed (from rated data), not measured; "
+            "the lowest curve speed means all are.",
+        ),
+        "max_fit_deviation": _Field(
+            "number",
+            "N m",
+            check=_positive,
+            meaning="Largest allowed deviation of the smoothed torque curve from the curve points.",
+        ),
+        "idle_speed": _Field(
+            "number",
+            "rpm",
+            RPM,
+            check=_positive,
+            meaning="Idle speed: the engine never runs slower.",
+            rule="below `engine.cutoff_speed`",
+        ),
+        "cutoff_speed": _Field(
+            "number", "rpm", RPM, check=_positive, meaning="Cut-off (rev-limiter) speed: no torque above it."
+        ),
+        "friction_torque_idle": _Field(
+            "number", "N m", check=_non_negative, meaning="Engine drag torque at closed throttle, at idle."
+        ),
+        "friction_torque_cutoff": _Field(
+            "number", "N m", check=_non_negative, meaning="Engine drag torque at closed throttle, at the cut-off speed."
+        ),
+        "torque_time_constant": _Field(
+            "number", "s", check=_positive, meaning="First-order time constant of the torque build-up (turbo lag)."
+        ),
     },
     "launch": {
-        "device": _Field("text", choices=("torque_converter", "clutch")),
-        "launch_speed": _Field("number", "rpm", RPM, check=_positive),
-        "speed_ratio": _Field("numbers", "-", check=_speed_ratio, required=False),
-        "torque_ratio": _Field("numbers", "-", check=_positive_list, required=False),
-        "start_gear": _Field("integer", "-", check=lambda v: None if v >= 1 else "must be >= 1"),
+        "device": _Field(
+            "text", choices=("torque_converter", "clutch"), meaning="How the vehicle starts from standstill."
+        ),
+        "launch_speed": _Field(
+            "number",
+            "rpm",
+            RPM,
+            check=_positive,
+            meaning="Engine speed held while the launch device slips, at full throttle (converter stall speed).",
+            rule="between `engine.idle_speed` and `engine.cutoff_speed`",
+        ),
+        "speed_ratio": _Field(
+            "numbers",
+            "-",
+            check=_speed_ratio,
+            required=False,
+            meaning="Torque-converter speed ratios (turbine / pump speed).",
+            default_note=_TC_ONLY,
+        ),
+        "torque_ratio": _Field(
+            "numbers",
+            "-",
+            check=_positive_list,
+            required=False,
+            meaning="Torque-converter torque ratios at `speed_ratio`.",
+            rule="as many numbers as `launch.speed_ratio`",
+            default_note=_TC_ONLY,
+        ),
+        "start_gear": _Field(
+            "integer",
+            "-",
+            check=_at_least_one,
+            meaning="Gear engaged at standstill (1: first gear).",
+            rule="at most the number of gears",
+        ),
     },
     "shifting": {
-        "upshift_speed": _Field("numbers", "rpm", RPM, check=_pair_non_decreasing_positive),
-        "downshift_speed": _Field("numbers", "rpm", RPM, check=_pair_non_decreasing_positive),
-        "shift_duration": _Field("number", "s", check=_non_negative),
-        "shift_torque_factor": _Field("number", "-", check=_closed_unit_interval),
-        "min_time_in_gear": _Field("number", "s", check=_non_negative),
+        "upshift_speed": _Field(
+            "numbers",
+            "rpm",
+            RPM,
+            check=_pair_non_decreasing_positive,
+            meaning="Engine speed that triggers an upshift, at 0 and at full throttle.",
+            rule="above `engine.idle_speed`, at most `engine.cutoff_speed`",
+        ),
+        "downshift_speed": _Field(
+            "numbers",
+            "rpm",
+            RPM,
+            check=_pair_non_decreasing_positive,
+            meaning="Engine speed that triggers a downshift, at 0 and at full throttle.",
+            rule="at least `engine.idle_speed`, below the upshift speed x the largest ratio step (no chatter)",
+        ),
+        "shift_duration": _Field(
+            "number", "s", check=_non_negative, meaning="Time during which traction is reduced at a shift."
+        ),
+        "shift_torque_factor": _Field(
+            "number",
+            "-",
+            check=_closed_unit_interval,
+            meaning="Share of the engine torque demand kept during a shift (0: full interruption).",
+        ),
+        "min_time_in_gear": _Field("number", "s", check=_non_negative, meaning="Shortest time between two shifts."),
     },
     "brakes": {
-        "max_force": _Field("number", "N", check=_positive),
+        "max_force": _Field(
+            "number", "N", check=_positive, meaning="Brake force at full pedal, before the tyre-friction limit."
+        ),
     },
     "fuel": {
-        "lower_heating_value": _Field("number", "J/kg", check=_positive),
-        "density": _Field("number", "kg/m^3", check=_positive),
-        "indicated_efficiency": _Field("number", "-", check=_unit_interval),
-        "idle_fuel_rate": _Field("number", "kg/s", check=_non_negative),
+        "lower_heating_value": _Field("number", "J/kg", check=_positive, meaning="Lower heating value of the fuel."),
+        "density": _Field("number", "kg/m^3", check=_positive, meaning="Fuel density."),
+        "indicated_efficiency": _Field(
+            "number",
+            "-",
+            check=_unit_interval,
+            meaning="Indicated efficiency of the engine (fuel power = indicated power / this).",
+        ),
+        "idle_fuel_rate": _Field(
+            "number",
+            "kg/s",
+            check=_non_negative,
+            meaning="Fuel mass flow at idle, always burnt (overrun fuel cut is not modelled).",
+        ),
     },
 }
-_TOP_LEVEL = {"name", "description", "calibration"} | set(SCHEMA)
-_CALIBRATION_KEYS = {"fitted_figures", "command"}
+"""Sections and fields of a vehicle file: kind, file unit, SI scale, checks and meaning."""
+
+SECTION_MEANINGS = {
+    "body": "Mass and road-load coefficients of the vehicle body.",
+    "tyres": "Tyre-road contact and wheel inertia.",
+    "driveline": "Gearbox, final drive and their losses.",
+    "engine": "Full-load torque curve, friction and torque build-up of the engine.",
+    "launch": "How the vehicle starts from standstill (engine speed floored at idle).",
+    "shifting": "Throttle-dependent shift schedule with hysteresis, and the shift process.",
+    "brakes": "Service brakes.",
+    "fuel": "Willans-type fuel model: fuel power = indicated power / indicated efficiency.",
+}
+"""One line per section of :data:`SCHEMA` (all sections are required)."""
+
+_TOP_LEVEL = table_keys(FILE_FIELDS) | set(SCHEMA)
+_CALIBRATION_KEYS = table_keys(FILE_FIELDS, "calibration")
+_ENTRY_KEYS = table_keys(ENTRY_FIELDS)
 
 
 def bundled_vehicle_names() -> list[str]:
     """Names of the vehicle files shipped with speedmpc (file stem without ``.toml``)."""
-    folder = resources.files("speedmpc.models") / "vehicles"
-    return sorted(p.name[: -len(".toml")] for p in folder.iterdir() if p.name.endswith(".toml"))
+    return bundled_names("speedmpc.models", "vehicles")
 
 
-def bundled_vehicle_path(name: str) -> Path:
-    """Path of a bundled vehicle file.
+def vehicle_path(name_or_path: str | Path) -> Path:
+    """Path of a bundled vehicle name, or the given path.
 
     Raises
     ------
     VehicleFileError
-        If no bundled vehicle has that name.
+        If it is neither a path nor a bundled name.
     """
-    names = bundled_vehicle_names()
-    if name not in names:
-        raise VehicleFileError(name, "", name, f"no bundled vehicle of that name; choose one of {names}")
-    return Path(str(resources.files("speedmpc.models") / "vehicles" / f"{name}.toml"))
+    return bundled_or_given_path(name_or_path, "speedmpc.models", "vehicles", VehicleFileError, "vehicle")
 
 
 def load_vehicle(name_or_path: str | Path) -> VehicleParams:
@@ -216,22 +541,8 @@ def load_vehicle(name_or_path: str | Path) -> VehicleParams:
     VehicleFileError
         For any malformed, missing, unknown or physically inconsistent field.
     """
-    text_path = str(name_or_path)
-    is_path = text_path.endswith(".toml") or "/" in text_path or Path(text_path).exists()
-    path = Path(text_path) if is_path else bundled_vehicle_path(text_path)
+    path = vehicle_path(name_or_path)
     return parse_vehicle(read_toml(path, VehicleFileError), path)
-
-
-def read_toml(path: Path, error: type[InputFileError]) -> dict:
-    """Parse a TOML file; a missing, unreadable or malformed file raises ``error`` naming it."""
-    try:
-        return tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise error(path, "", None, "file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise error(path, "", None, f"cannot be read ({exc})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise error(path, "", None, f"is not valid TOML ({exc})") from None
 
 
 def parse_vehicle(raw: dict, path: str | Path = "<memory>") -> VehicleParams:

@@ -7,11 +7,11 @@ controller the :class:`Preview` of what lies ahead.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from speedmpc.models.checks import require_positive
 from speedmpc.models.simulate import Profile
 
 
@@ -25,9 +25,7 @@ class ComfortLimits:
 
     def __post_init__(self):
         for name in ("accel", "decel", "jerk"):
-            value = getattr(self, name)
-            if not (value > 0 and math.isfinite(value)):
-                raise ValueError(f"ComfortLimits: {name} = {value!r}: must be a positive number")
+            require_positive("ComfortLimits", name, getattr(self, name))
 
     @classmethod
     def car(cls) -> ComfortLimits:

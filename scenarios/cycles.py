@@ -1,6 +1,6 @@
 """Drive cycles as reference-speed profiles: NEDC from its breakpoints, WLTC, user CSV files.
 
-NEDC (SPEC §9): four ECE-15 urban cycles (195 s each) then the EUDC (400 s), linear
+NEDC (docs/cycles.md): four ECE-15 urban cycles (195 s each) then the EUDC (400 s), linear
 between breakpoints, 1180 s and about 11.0 km. WLTC classes come from the optional PyPI
 package ``wltp`` (module ``wltp.cycles``, km/h at 1 Hz). User cycles are CSV files with
 columns ``time_s,speed_kmh`` and optionally ``grade_pct``.
@@ -106,7 +106,7 @@ def _breakpoints(points, offset: float = 0.0):
 
 
 def nedc() -> Cycle:
-    """The NEDC: 4 x ECE-15 then EUDC, built from the SPEC §9 breakpoints."""
+    """The NEDC: 4 x ECE-15 then EUDC, built from its breakpoints (docs/cycles.md)."""
     times, speeds = [], []
     for repeat in range(4):
         t, v = _breakpoints(ECE15, 195.0 * repeat)

@@ -26,8 +26,10 @@ Example::
     [controllers.pi]
     [controllers.lpf]
 
-Controller tables are passed to the controllers, which check their own keys (this package
-knows the vehicle, not the controllers). Every problem raises
+Every key is defined once, in :data:`FIELDS` (meaning, unit, allowed values, default), which
+the loader takes its accepted keys and number bounds from and the scenario-file reference is
+generated from. Controller tables are passed to the controllers, which check their own keys
+(this package knows the vehicle, not the controllers). Every problem raises
 :class:`speedmpc.scenarios.errors.ScenarioFileError` naming the file, the field, the value and what
 is allowed.
 """
@@ -36,43 +38,315 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
 from speedmpc.models.constants import KMH
 from speedmpc.models.errors import VehicleFileError
+from speedmpc.models.files import bundled_names, bundled_or_given_path, looks_like_path, read_toml, resolve_reference
 from speedmpc.models.params import VehicleParams
 from speedmpc.models.simulate import Profile
-from speedmpc.models.vehicle_file import bundled_vehicle_names, load_vehicle, read_toml
+from speedmpc.models.vehicle_file import FieldDoc, bundled_vehicle_names, load_vehicle, table_keys
 from speedmpc.scenarios.case import ComfortLimits, DrivingCase
 from speedmpc.scenarios.cycles import WLTC_CLASSES, Cycle, load_cycle_csv, nedc, wltc
 from speedmpc.scenarios.errors import ScenarioFileError
 
 KINDS = ("closed_loop", "open_loop")
-CONTROLLERS = ("mpc", "pi", "lpf")
 REFERENCE_TYPES = ("speed_kmh", "steps", "ramps", "zones", "cycle")
 HEAVY_VEHICLE_MASS = 3500.0
 """Vehicles heavier than this [kg] get SUMO's truck comfort limits by default."""
 MAX_DURATION = 7 * 86400.0
-_TOP = {
-    "description",
-    "vehicle",
-    "kind",
-    "duration",
-    "sample_time",
-    "initial_speed_kmh",
-    "initial_position_m",
-    "payload_kg",
-    "reference",
-    "road",
-    "wind",
-    "speed_limit",
-    "comfort",
-    "controllers",
-    "open_loop",
-}
+_ONE_REFERENCE = "one of the reference types"
+_SPEED_PAIRS = "time >= 0 s, strictly increasing; speed in [0, 300] km/h"
+_ZONE_PAIRS = "distance >= 0 m, strictly increasing; speed in [1, 300] km/h"
+
+
+def _comfort_default(name: str) -> str:
+    car, truck = ComfortLimits.car(), ComfortLimits.truck()
+    return f"{getattr(car, name):g} for a car, {getattr(truck, name):g} for a truck (mass > {HEAVY_VEHICLE_MASS:g} kg)"
+
+
+FIELDS = (
+    FieldDoc("description", "One line on what the scenario is.", kind="text", allowed="non-empty string"),
+    FieldDoc(
+        "vehicle",
+        "The vehicle: a bundled vehicle name or the path of a vehicle file (relative to the scenario file).",
+        kind="text",
+        allowed="a bundled vehicle name or a `.toml` path",
+    ),
+    FieldDoc(
+        "kind",
+        "`closed_loop`: controllers follow a reference; `open_loop`: thesis-style constant-throttle runs.",
+        kind="text",
+        allowed="one of " + ", ".join(f"`{k}`" for k in KINDS),
+        required=False,
+        default="closed_loop",
+    ),
+    FieldDoc("duration", "Simulated time.", unit="s", low=0.0, high=MAX_DURATION, low_open=True),
+    FieldDoc(
+        "sample_time",
+        "Controller sample time.",
+        unit="s",
+        allowed="a multiple of the plant step 0.01 s",
+        required=False,
+        default=0.2,
+        low=0.01,
+        high=5.0,
+    ),
+    FieldDoc(
+        "initial_speed_kmh", "Vehicle speed at t = 0.", unit="km/h", required=False, default=0.0, low=0.0, high=300.0
+    ),
+    FieldDoc(
+        "initial_position_m",
+        "Position along the road at t = 0 (grade, zones and speed limits are by position).",
+        unit="m",
+        required=False,
+        default=0.0,
+        low=0.0,
+        high=1e7,
+    ),
+    FieldDoc(
+        "payload_kg", "Payload added to the vehicle mass.", unit="kg", required=False, default=0.0, low=0.0, high=1e5
+    ),
+    FieldDoc(
+        "reference",
+        "The reference speed the controllers follow.",
+        kind="table",
+        allowed="exactly one of " + ", ".join(f"`{k}`" for k in REFERENCE_TYPES),
+        required=False,
+        default_note='required with `kind = "closed_loop"`; not allowed with `"open_loop"`',
+    ),
+    FieldDoc(
+        "reference.speed_kmh",
+        "A constant reference speed.",
+        unit="km/h",
+        required=False,
+        default_note=_ONE_REFERENCE,
+        low=0.0,
+        high=300.0,
+    ),
+    FieldDoc(
+        "reference.steps",
+        "Reference steps `[[time, speed], ...]`: each speed holds from its time on.",
+        kind="pairs",
+        unit="s, km/h",
+        allowed=_SPEED_PAIRS,
+        required=False,
+        default_note=_ONE_REFERENCE,
+    ),
+    FieldDoc(
+        "reference.ramps",
+        "Reference breakpoints `[[time, speed], ...]`, linear in between.",
+        kind="pairs",
+        unit="s, km/h",
+        allowed=_SPEED_PAIRS,
+        required=False,
+        default_note=_ONE_REFERENCE,
+    ),
+    FieldDoc(
+        "reference.zones",
+        "Reference speed by position `[[distance, speed], ...]`: each speed holds from its distance on.",
+        kind="pairs",
+        unit="m, km/h",
+        allowed=_ZONE_PAIRS,
+        required=False,
+        default_note=_ONE_REFERENCE,
+    ),
+    FieldDoc(
+        "reference.cycle",
+        "A drive cycle as the reference; a CSV file may bring its own grade (then no `[road]`).",
+        kind="text",
+        allowed="`NEDC`, `WLTC <class>` with class in "
+        + ", ".join(f"`{c}`" for c in WLTC_CLASSES)
+        + ", or the path of a CSV file with columns `time_s,speed_kmh` and optionally `grade_pct` "
+        "(relative to the scenario file)",
+        required=False,
+        default_note=_ONE_REFERENCE,
+    ),
+    FieldDoc(
+        "reference.repeat",
+        "How many times the cycle is driven back to back.",
+        kind="integer",
+        allowed="only with `cycle`",
+        required=False,
+        default=1,
+        low=1,
+        high=1000,
+    ),
+    FieldDoc(
+        "road",
+        "The road grade over distance.",
+        kind="table",
+        allowed="either `grade` or `pieces`",
+        required=False,
+        default_note="none: a flat road",
+    ),
+    FieldDoc(
+        "road.grade",
+        "Grade breakpoints `[[distance, grade], ...]`, linear in between.",
+        kind="pairs",
+        unit="m, %",
+        allowed="distance >= 0 m, strictly increasing; grade in [-30, 30] %",
+        required=False,
+        default_note="0 % everywhere",
+    ),
+    FieldDoc(
+        "road.pieces",
+        "Road pieces `[[length, grade], ...]` one after the other, each of constant grade (5 m transitions).",
+        kind="pairs",
+        unit="m, %",
+        allowed="length > 0 m; grade in [-30, 30] %",
+        required=False,
+        default_note="0 % everywhere",
+    ),
+    FieldDoc(
+        "wind",
+        "The headwind over time.",
+        kind="table",
+        required=False,
+        default_note="none: still air",
+    ),
+    FieldDoc(
+        "wind.headwind",
+        "Headwind breakpoints `[[time, headwind], ...]`, linear in between (negative: tailwind); "
+        "`headwind_mps` is then ignored.",
+        kind="pairs",
+        unit="s, m/s",
+        allowed="time >= 0 s, strictly increasing; headwind in [-60, 60] m/s",
+        required=False,
+        default_note="`headwind_mps`",
+    ),
+    FieldDoc(
+        "wind.headwind_mps",
+        "A constant headwind (negative: tailwind).",
+        unit="m/s",
+        required=False,
+        default=0.0,
+        low=-60.0,
+        high=60.0,
+    ),
+    FieldDoc(
+        "speed_limit",
+        "A speed limit by position, previewed by the MPC (enforced with `[controllers.mpc] speed_limit = true`).",
+        kind="table",
+        required=False,
+        default_note="none: no limit",
+    ),
+    FieldDoc(
+        "speed_limit.zones",
+        "Limit zones `[[distance, limit], ...]`: each limit holds from its distance on.",
+        kind="pairs",
+        unit="m, km/h",
+        allowed="distance >= 0 m, strictly increasing; limit in [1, 300] km/h",
+    ),
+    FieldDoc(
+        "comfort",
+        "Comfort limits of every controller.",
+        kind="table",
+        required=False,
+        default_note="SUMO's defaults of the vehicle class",
+    ),
+    FieldDoc(
+        "comfort.accel",
+        "Comfort acceleration limit.",
+        unit="m/s^2",
+        required=False,
+        default_note=_comfort_default("accel"),
+        low=0.0,
+        high=15.0,
+        low_open=True,
+    ),
+    FieldDoc(
+        "comfort.decel",
+        "Comfort deceleration limit (a positive number).",
+        unit="m/s^2",
+        required=False,
+        default_note=_comfort_default("decel"),
+        low=0.0,
+        high=15.0,
+        low_open=True,
+    ),
+    FieldDoc(
+        "comfort.jerk",
+        "Comfort jerk limit.",
+        unit="m/s^3",
+        required=False,
+        default_note=_comfort_default("jerk"),
+        low=0.0,
+        high=15.0,
+        low_open=True,
+    ),
+    FieldDoc(
+        "controllers",
+        "The controllers to run, each a table of its settings (an empty table: the defaults).",
+        kind="table",
+        required=False,
+        default_note='required with `kind = "closed_loop"`, naming at least one controller',
+    ),
+    FieldDoc(
+        "controllers.mpc",
+        "Run the MPC with these settings.",
+        kind="table",
+        allowed="settings listed below",
+        required=False,
+        default_note="not run",
+    ),
+    FieldDoc(
+        "controllers.pi",
+        "Run the PI controller with this tuning (the MPC's fallback PI is tuned the same way).",
+        kind="table",
+        allowed="settings listed below",
+        required=False,
+        default_note="not run",
+    ),
+    FieldDoc(
+        "controllers.lpf",
+        "Run the LPF (low-pass filter) driver model with these settings.",
+        kind="table",
+        allowed="settings listed below",
+        required=False,
+        default_note="not run",
+    ),
+    FieldDoc(
+        "open_loop",
+        "The open-loop runs: one from standstill, or one per speed range.",
+        kind="table",
+        required=False,
+        default_note='required with `kind = "open_loop"`; not allowed with `"closed_loop"`',
+    ),
+    FieldDoc(
+        "open_loop.throttle",
+        "Throttle of every run.",
+        low=0.0,
+        high=1.0,
+        low_open=True,
+    ),
+    FieldDoc(
+        "open_loop.ranges_kmh",
+        "Ranged runs `[[from, to], ...]`: from a cruise at `from` at the throttle until `to`.",
+        kind="pairs",
+        unit="km/h, km/h",
+        allowed="from >= 0; to in [0, 300] and above from",
+        required=False,
+        default_note="none: one run from standstill",
+    ),
+    FieldDoc(
+        "open_loop.lpf_desired_kmh",
+        "Desired speed of the LPF run beside the run from standstill (ranged runs use each range's end).",
+        unit="km/h",
+        required=False,
+        default_note="required without `ranges_kmh`; not allowed with it",
+        low=1.0,
+        high=300.0,
+    ),
+)
+"""Every key of a scenario file: the loader's accepted keys and number bounds, and the reference's rows."""
+
+FIELD_BY_NAME = {f.name: f for f in FIELDS}
+""":data:`FIELDS` by dotted name."""
+CONTROLLERS = tuple(f.name.split(".")[1] for f in FIELDS if f.name.startswith("controllers."))
+_TOP = table_keys(FIELDS)
 
 
 @dataclass(frozen=True)
@@ -135,8 +409,7 @@ class Scenario:
 
 def bundled_scenario_names() -> list[str]:
     """Names of the scenario files shipped with speedmpc."""
-    folder = resources.files("speedmpc.scenarios") / "files"
-    return sorted(p.name[: -len(".toml")] for p in folder.iterdir() if p.name.endswith(".toml"))
+    return bundled_names("speedmpc.scenarios", "files")
 
 
 def scenario_path(name_or_path: str | Path) -> Path:
@@ -147,30 +420,7 @@ def scenario_path(name_or_path: str | Path) -> Path:
     ScenarioFileError
         If it is neither an existing file nor a bundled name.
     """
-    return bundled_or_given_path(name_or_path, "files", ScenarioFileError, "scenario")
-
-
-def bundled_or_given_path(name_or_path: str | Path, folder: str, error_cls, kind: str) -> Path:
-    """A path as given (a ``.toml`` name, a path or an existing file), or the bundled file of a name.
-
-    Parameters
-    ----------
-    name_or_path : str or Path
-    folder : str
-        Folder of the bundled files inside the ``scenarios`` package.
-    error_cls : type
-        :class:`speedmpc.models.errors.InputFileError` subclass raised for an unknown name.
-    kind : str
-        What the files are, for the error message.
-    """
-    text = str(name_or_path)
-    if text.endswith(".toml") or "/" in text or Path(text).exists():
-        return Path(text)
-    bundled = resources.files("speedmpc.scenarios") / folder
-    names = sorted(p.name[: -len(".toml")] for p in bundled.iterdir() if p.name.endswith(".toml"))
-    if text not in names:
-        raise error_cls(text, "", text, f"no bundled {kind} of that name; choose one of {names}")
-    return Path(str(bundled / f"{text}.toml"))
+    return bundled_or_given_path(name_or_path, "speedmpc.scenarios", "files", ScenarioFileError, "scenario")
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
@@ -214,6 +464,13 @@ class _Reader:
             bracket = "(" if low_open else "["
             self.fail(dotted, value, f"must lie in {bracket}{low:g}, {high:g}]")
         return float(value)
+
+    def field(self, table, dotted, default=None):
+        """A number checked against its :data:`FIELDS` entry (``default`` overrides the entry's)."""
+        spec = FIELD_BY_NAME[dotted]
+        low = -math.inf if spec.low is None else spec.low
+        high = math.inf if spec.high is None else spec.high
+        return self.number(table, dotted, spec.default if default is None else default, low, high, spec.low_open)
 
     def text(self, table, dotted, default=None, choices=None):
         key = dotted.split(".")[-1]
@@ -289,24 +546,22 @@ def parse_scenario(raw: dict, path: str | Path = "<memory>") -> Scenario:
     description = r.text(raw, "description")
     vehicle_name = r.text(raw, "vehicle")
     base = Path(path).parent if str(path) != "<memory>" else Path.cwd()
-    is_path = vehicle_name.endswith(".toml") or "/" in vehicle_name
-    if not is_path and vehicle_name not in bundled_vehicle_names():
+    if not looks_like_path(vehicle_name) and vehicle_name not in bundled_vehicle_names():
         r.fail("vehicle", vehicle_name, f"must be a bundled vehicle {bundled_vehicle_names()} or a .toml path")
     try:
-        relative = is_path and not Path(vehicle_name).is_absolute()
-        vehicle = load_vehicle(base / vehicle_name if relative else vehicle_name)
+        vehicle = load_vehicle(resolve_reference(vehicle_name, base))
     except VehicleFileError as exc:
         r.fail("vehicle", vehicle_name, f"its vehicle file is invalid: {exc}")
-    kind = r.text(raw, "kind", "closed_loop", KINDS)
-    duration = r.number(raw, "duration", low=0.0, high=MAX_DURATION, low_open=True)
-    sample_time = r.number(raw, "sample_time", 0.2, low=0.01, high=5.0)
+    kind = r.text(raw, "kind", FIELD_BY_NAME["kind"].default, KINDS)
+    duration = r.field(raw, "duration")
+    sample_time = r.field(raw, "sample_time")
     if abs(round(sample_time / 0.01) * 0.01 - sample_time) > 1e-9:
         r.fail("sample_time", sample_time, "must be a multiple of the plant step 0.01 s")
-    speed0 = r.number(raw, "initial_speed_kmh", 0.0, low=0.0, high=300.0) * KMH
-    position0 = r.number(raw, "initial_position_m", 0.0, low=0.0, high=1e7)
-    payload = r.number(raw, "payload_kg", 0.0, low=0.0, high=100000.0)
+    speed0 = r.field(raw, "initial_speed_kmh") * KMH
+    position0 = r.field(raw, "initial_position_m")
+    payload = r.field(raw, "payload_kg")
 
-    road = r.table(raw, "road", {"grade", "pieces"})
+    road = r.table(raw, "road", table_keys(FIELDS, "road"))
     if "grade" in road and "pieces" in road:
         r.fail("road", sorted(road), "give either 'grade' (by distance) or 'pieces' (lengths), not both")
     cycle = None
@@ -328,14 +583,14 @@ def parse_scenario(raw: dict, path: str | Path = "<memory>") -> Scenario:
     else:
         grade = Profile.constant(0.0)
 
-    wind_table = r.table(raw, "wind", {"headwind", "headwind_mps"})
+    wind_table = r.table(raw, "wind", table_keys(FIELDS, "wind"))
     if "headwind" in wind_table:
         points = r.pairs(wind_table, "wind.headwind", "time s", "headwind m/s", x_low=0.0, y_low=-60.0, y_high=60.0)
         wind = Profile(tuple(p[0] for p in points), tuple(p[1] for p in points))
     else:
-        wind = Profile.constant(r.number(wind_table, "wind.headwind_mps", 0.0, low=-60.0, high=60.0))
+        wind = Profile.constant(r.field(wind_table, "wind.headwind_mps"))
 
-    limit_table = r.table(raw, "speed_limit", {"zones"})
+    limit_table = r.table(raw, "speed_limit", table_keys(FIELDS, "speed_limit"))
     speed_limit = None
     if limit_table:
         zones = r.pairs(
@@ -347,7 +602,7 @@ def parse_scenario(raw: dict, path: str | Path = "<memory>") -> Scenario:
     if kind == "closed_loop":
         if "open_loop" in raw:
             r.fail("open_loop", raw["open_loop"], "only allowed with kind = 'open_loop'")
-        ref = r.table(raw, "reference", set(REFERENCE_TYPES) | {"repeat"}, required=True)
+        ref = r.table(raw, "reference", table_keys(FIELDS, "reference"), required=True)
         given = [k for k in REFERENCE_TYPES if k in ref]
         if len(given) != 1:
             r.fail("reference", sorted(ref), f"must give exactly one of {list(REFERENCE_TYPES)}")
@@ -355,7 +610,7 @@ def parse_scenario(raw: dict, path: str | Path = "<memory>") -> Scenario:
         if "repeat" in ref and kind_of_ref != "cycle":
             r.fail("reference.repeat", ref["repeat"], "only allowed with a cycle")
         if kind_of_ref == "speed_kmh":
-            speed_ref = Profile.constant(r.number(ref, "reference.speed_kmh", low=0.0, high=300.0) * KMH)
+            speed_ref = Profile.constant(r.field(ref, "reference.speed_kmh") * KMH)
         elif kind_of_ref in ("steps", "ramps"):
             points = r.pairs(
                 ref, f"reference.{kind_of_ref}", "time s", "speed km/h", x_low=0.0, y_low=0.0, y_high=300.0
@@ -371,9 +626,10 @@ def parse_scenario(raw: dict, path: str | Path = "<memory>") -> Scenario:
             speed_ref, by_position = _steps_profile([(s, v * KMH) for s, v in zones], eps=1.0), True
         else:
             cycle = _cycle(r, ref, base)
-            repeat = ref.get("repeat", 1)
-            if isinstance(repeat, bool) or not isinstance(repeat, int) or not 1 <= repeat <= 1000:
-                r.fail("reference.repeat", repeat, "must be an integer in [1, 1000]")
+            spec = FIELD_BY_NAME["reference.repeat"]
+            repeat = ref.get("repeat", spec.default)
+            if isinstance(repeat, bool) or not isinstance(repeat, int) or not spec.low <= repeat <= spec.high:
+                r.fail("reference.repeat", repeat, f"must be an integer in [{spec.low:g}, {spec.high:g}]")
             times = np.concatenate([cycle.time[(1 if i else 0) :] + i * cycle.duration for i in range(repeat)])
             speeds = np.concatenate([cycle.speed[(1 if i else 0) :] for i in range(repeat)])
             speed_ref = Profile(tuple(times), tuple(speeds))
@@ -386,8 +642,8 @@ def parse_scenario(raw: dict, path: str | Path = "<memory>") -> Scenario:
     else:
         if "reference" in raw:
             r.fail("reference", raw["reference"], "an open-loop scenario has no reference; use [open_loop]")
-        runs = r.table(raw, "open_loop", {"throttle", "ranges_kmh", "lpf_desired_kmh"}, required=True)
-        throttle = r.number(runs, "open_loop.throttle", low=0.0, high=1.0, low_open=True)
+        runs = r.table(raw, "open_loop", table_keys(FIELDS, "open_loop"), required=True)
+        throttle = r.field(runs, "open_loop.throttle")
         ranges = ()
         if "ranges_kmh" in runs:
             pairs = r.pairs(
@@ -406,20 +662,17 @@ def parse_scenario(raw: dict, path: str | Path = "<memory>") -> Scenario:
             ranges = tuple((low * KMH, high * KMH) for low, high in pairs)
         if ranges and "lpf_desired_kmh" in runs:
             r.fail("open_loop.lpf_desired_kmh", runs["lpf_desired_kmh"], "ranged runs use each range's end speed")
-        desired = math.nan if ranges else r.number(runs, "open_loop.lpf_desired_kmh", low=1.0, high=300.0) * KMH
+        desired = math.nan if ranges else r.field(runs, "open_loop.lpf_desired_kmh") * KMH
         open_loop = OpenLoopRuns(throttle, ranges, desired)
 
     heavy = vehicle.body.mass > HEAVY_VEHICLE_MASS
-    comfort_table = r.table(raw, "comfort", {"accel", "decel", "jerk"})
+    comfort_table = r.table(raw, "comfort", table_keys(FIELDS, "comfort"))
     defaults = ComfortLimits.truck() if heavy else ComfortLimits.car()
     comfort = ComfortLimits(
-        *(
-            r.number(comfort_table, f"comfort.{k}", getattr(defaults, k), low=0.0, high=15.0, low_open=True)
-            for k in ("accel", "decel", "jerk")
-        )
+        *(r.field(comfort_table, f"comfort.{k}", getattr(defaults, k)) for k in ("accel", "decel", "jerk"))
     )
 
-    controllers_table = r.table(raw, "controllers", set(CONTROLLERS), required=kind == "closed_loop")
+    controllers_table = r.table(raw, "controllers", table_keys(FIELDS, "controllers"), required=kind == "closed_loop")
     controllers = {}
     for name, settings in controllers_table.items():
         if not isinstance(settings, dict):

@@ -39,6 +39,9 @@ Parameters (file units, as in scenario and vehicle files):
   controller tables (the controller must be configured in the base scenario).
 
 Distributions: ``uniform = [low, high]``, ``normal = [mean, std]``, ``choice = [a, b, ...]``.
+Keys, parameters and distributions are each defined once (:data:`FIELDS`, :data:`PARAMETERS`,
+:data:`DISTRIBUTION_FIELDS`); the loader takes its accepted names from them and the study-file
+reference is generated from them.
 Every problem raises :class:`StudyFileError` naming the study file, the field, the value
 and what is allowed; every run's scenario is built and checked when the study is loaded.
 """
@@ -53,23 +56,169 @@ import json
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
 from speedmpc.models.errors import VehicleFileError
-from speedmpc.models.vehicle_file import SCHEMA, parse_vehicle, read_toml
+from speedmpc.models.files import bundled_names, bundled_or_given_path, looks_like_path, read_toml, resolve_reference
+from speedmpc.models.vehicle_file import SCHEMA, FieldDoc, parse_vehicle, table_keys
 from speedmpc.scenarios.errors import ScenarioFileError, StudyFileError
-from speedmpc.scenarios.scenario import CONTROLLERS, Scenario, bundled_or_given_path, parse_scenario, scenario_path
+from speedmpc.scenarios.scenario import (
+    CONTROLLERS,
+    FIELD_BY_NAME,
+    Scenario,
+    parse_scenario,
+    scenario_path,
+)
 
-SCENARIO_PARAMETERS = ("payload_kg", "grade_pct", "headwind_mps", "speed_kmh", "vehicle")
-DISTRIBUTIONS = ("uniform", "normal", "choice")
 MAX_RUNS = 100_000
 """Largest number of runs a study may expand to."""
-_TOP = {"description", "controllers", "duration", "part"}
-_PART = {"scenario", "grid", "monte_carlo"}
-_MONTE_CARLO = {"samples", "seed", "draw"}
+MAX_DURATION = 7 * 86400
+
+FIELDS = (
+    FieldDoc("description", "One line on what the study compares.", kind="text", allowed="non-empty string"),
+    FieldDoc(
+        "controllers",
+        "The controllers every point is run with (each must be configured in every base scenario).",
+        kind="list",
+        allowed="non-empty list of distinct " + ", ".join(f"`{c}`" for c in CONTROLLERS),
+        required=False,
+        default_note="the controllers each base scenario configures",
+    ),
+    FieldDoc(
+        "duration",
+        "Overrides the duration of every base scenario.",
+        unit="s",
+        required=False,
+        default_note="each base scenario's duration",
+        low=0,
+        high=MAX_DURATION,
+        low_open=True,
+    ),
+    FieldDoc(
+        "part",
+        "One part of the study: a base scenario and the parameters varied over it.",
+        kind="tables",
+        allowed="one or more `[[part]]` tables",
+    ),
+    FieldDoc(
+        "part.scenario",
+        "The base scenario: a bundled scenario name or a path (relative to the study file).",
+        kind="text",
+        allowed="a closed-loop scenario",
+    ),
+    FieldDoc(
+        "part.grid",
+        "Full-factorial grid: `parameter = [values]` (dotted parameters may be written as nested tables).",
+        kind="table",
+        allowed="parameters listed below; each a non-empty list of distinct numbers or strings",
+        required=False,
+        default_note="none: one point (the base scenario), or the draws alone",
+    ),
+    FieldDoc(
+        "part.monte_carlo",
+        "Monte-Carlo draws, combined with every grid point.",
+        kind="table",
+        required=False,
+        default_note="none",
+    ),
+    FieldDoc(
+        "part.monte_carlo.samples",
+        "Number of draws.",
+        kind="integer",
+        low=1,
+        high=10_000,
+    ),
+    FieldDoc(
+        "part.monte_carlo.seed",
+        "Seed of the random draws (the same seed draws the same values).",
+        kind="integer",
+        required=False,
+        default=0,
+        low=0,
+    ),
+    FieldDoc(
+        "part.monte_carlo.draw",
+        "`parameter = { <distribution> = [...] }`: the distribution each drawn parameter follows.",
+        kind="table",
+        allowed="parameters listed below except `vehicle`, none also in the grid; distributions listed below",
+    ),
+)
+"""Every key of a study file: the loader's accepted keys and bounds, and the reference's rows."""
+
+_NOT_VARIED = {"required": False, "default_note": "not varied: the base scenario's"}
+PARAMETERS = (
+    FieldDoc(
+        "payload_kg",
+        "Payload of the scenario.",
+        unit="kg",
+        allowed=FIELD_BY_NAME["payload_kg"].allowed_text,
+        **_NOT_VARIED,
+    ),
+    FieldDoc(
+        "grade_pct",
+        "A constant grade over the whole road (replaces the scenario's `[road]`).",
+        unit="%",
+        allowed="[-30, 30], as in `road.grade` of a scenario file",
+        **_NOT_VARIED,
+    ),
+    FieldDoc(
+        "headwind_mps",
+        "A constant headwind (replaces the scenario's `[wind]`).",
+        unit="m/s",
+        allowed=FIELD_BY_NAME["wind.headwind_mps"].allowed_text,
+        **_NOT_VARIED,
+    ),
+    FieldDoc(
+        "speed_kmh",
+        "A constant reference speed, which is also the initial speed (replaces the scenario's `[reference]`).",
+        unit="km/h",
+        allowed=FIELD_BY_NAME["reference.speed_kmh"].allowed_text,
+        **_NOT_VARIED,
+    ),
+    FieldDoc(
+        "vehicle",
+        "The vehicle: a bundled name or a path (relative to the study file).",
+        kind="text",
+        allowed="as `vehicle` of a scenario file; grid only",
+        **_NOT_VARIED,
+    ),
+    FieldDoc(
+        "<section>.<field>",
+        "A field of the vehicle file, e.g. `body.drag_coefficient` (the value alone, in the field's unit).",
+        unit="the field's",
+        allowed="as in the vehicle file, except its documented `range` (the study's assumption, not the file's)",
+        **_NOT_VARIED,
+    ),
+    FieldDoc(
+        "<controller>.<setting>",
+        "A setting of a controller table of the base scenario, e.g. `mpc.horizon`; `pi.<setting>` also tunes the "
+        "MPC's fallback PI.",
+        unit="the setting's",
+        allowed="as in the scenario's controller tables; the controller must be run by the study",
+        **_NOT_VARIED,
+    ),
+)
+"""What a grid or a draw may vary (file units); a ``<...>`` name is a pattern."""
+SCENARIO_PARAMETERS = tuple(p.name for p in PARAMETERS if "<" not in p.name)
+
+DISTRIBUTION_FIELDS = (
+    FieldDoc("uniform", "Uniform between `low` and `high`.", kind="list", allowed="`[low, high]`, low < high"),
+    FieldDoc("normal", "Normal of mean `mean`, standard deviation `std`.", kind="list", allowed="[mean, std], std > 0"),
+    FieldDoc(
+        "choice",
+        "One of the listed values, each equally likely.",
+        kind="list",
+        allowed="`[a, b, ...]`: non-empty list of numbers or strings",
+    ),
+)
+"""Distributions of ``[part.monte_carlo.draw]``."""
+DISTRIBUTIONS = tuple(d.name for d in DISTRIBUTION_FIELDS)
+_FIELD_BY_NAME = {f.name: f for f in FIELDS}
+_TOP = table_keys(FIELDS)
+_PART = table_keys(FIELDS, "part")
+_MONTE_CARLO = table_keys(FIELDS, "part.monte_carlo")
 
 
 @dataclass(frozen=True)
@@ -125,13 +274,12 @@ class Study:
 
 def bundled_study_names() -> list[str]:
     """Names of the study files shipped with speedmpc."""
-    folder = resources.files("speedmpc.scenarios") / "studies"
-    return sorted(p.name[: -len(".toml")] for p in folder.iterdir() if p.name.endswith(".toml"))
+    return bundled_names("speedmpc.scenarios", "studies")
 
 
 def study_path(name_or_path: str | Path) -> Path:
     """Path of a bundled study name, or the given path."""
-    return bundled_or_given_path(name_or_path, "studies", StudyFileError, "study")
+    return bundled_or_given_path(name_or_path, "speedmpc.scenarios", "studies", StudyFileError, "study")
 
 
 def run_key(scenario_raw: dict, vehicle_changes: dict, controller: str) -> str:
@@ -265,11 +413,12 @@ def _monte_carlo(path, part_field, table, controllers) -> list[dict]:
     for key in table:
         if key not in _MONTE_CARLO:
             _fail(path, f"{field}.{key}", table[key], f"unknown key; allowed: {sorted(_MONTE_CARLO)}")
-    samples, seed = table.get("samples"), table.get("seed", 0)
-    if isinstance(samples, bool) or not isinstance(samples, int) or not 1 <= samples <= 10_000:
-        _fail(path, f"{field}.samples", samples, "must be an integer in [1, 10000]")
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        _fail(path, f"{field}.seed", seed, "must be an integer >= 0")
+    n, s = _FIELD_BY_NAME["part.monte_carlo.samples"], _FIELD_BY_NAME["part.monte_carlo.seed"]
+    samples, seed = table.get("samples"), table.get("seed", s.default)
+    if isinstance(samples, bool) or not isinstance(samples, int) or not n.low <= samples <= n.high:
+        _fail(path, f"{field}.samples", samples, f"must be an integer in [{n.low:g}, {n.high:g}]")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < s.low:
+        _fail(path, f"{field}.seed", seed, f"must be an integer >= {s.low:g}")
     draw = table.get("draw")
     if not isinstance(draw, dict) or not draw:
         _fail(path, f"{field}.draw", draw, "must be a table of parameter = { uniform|normal|choice = [...] }")
@@ -311,7 +460,7 @@ def apply_parameters(base: dict, parameters: dict, study_dir: Path) -> tuple[dic
             raw["reference"] = {"speed_kmh": value}
             raw["initial_speed_kmh"] = value
         elif name == "vehicle":
-            is_path = isinstance(value, str) and (value.endswith(".toml") or "/" in value)
+            is_path = isinstance(value, str) and looks_like_path(value)
             raw["vehicle"] = str((study_dir / value).resolve()) if is_path else value
         elif head in CONTROLLERS:
             raw.setdefault("controllers", {}).setdefault(head, {})[tail] = value
@@ -330,9 +479,8 @@ def _part(path, index, part, top_controllers, duration, check_scenario) -> list[
     name = part.get("scenario")
     if not isinstance(name, str) or not name.strip():
         _fail(path, f"{field}.scenario", name, "must be a bundled scenario name or a path to a scenario file")
-    relative = (name.endswith(".toml") or "/" in name) and not Path(name).is_absolute()
     try:
-        base_path = scenario_path(Path(path).parent / name if relative else name)
+        base_path = scenario_path(resolve_reference(name, Path(path).parent))
         base = read_toml(base_path, ScenarioFileError)
         base_scenario = parse_scenario(base, base_path)
     except ScenarioFileError as exc:
@@ -392,11 +540,11 @@ def parse_study(
                 _fail(path, "controllers", name, f"unknown controller; choose from {list(CONTROLLERS)}")
         if len(set(controllers)) != len(controllers):
             _fail(path, "controllers", controllers, "must not repeat a controller")
-    duration = raw.get("duration")
+    duration, spec = raw.get("duration"), _FIELD_BY_NAME["duration"]
     if duration is not None and (
-        isinstance(duration, bool) or not isinstance(duration, (int, float)) or not 0 < duration <= 7 * 86400
+        isinstance(duration, bool) or not isinstance(duration, (int, float)) or not spec.low < duration <= spec.high
     ):
-        _fail(path, "duration", duration, "must be a number of seconds in (0, 604800]")
+        _fail(path, "duration", duration, f"must be a number of seconds in ({spec.low:g}, {spec.high:g}]")
     parts = raw.get("part")
     if not isinstance(parts, list) or not parts:
         _fail(path, "part", parts, "must be one or more [[part]] tables")

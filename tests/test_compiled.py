@@ -132,3 +132,19 @@ def test_compiled_steps_give_the_outputs_at_the_start_of_each_step(car):
         np.testing.assert_allclose(row, expected[name], rtol=1e-13, atol=1e-10, err_msg=name)
     with pytest.raises(ValueError, match="needs a compiled plant"):
         vm.steps_with_outputs(x, controls, 80.0, 2.1, 0.6, times, 3)
+
+
+def test_a_missing_compiler_reaches_the_command_line_as_one_line(tmp_path, monkeypatch, capsys):
+    from speedmpc.mpc import cli
+    from speedmpc.mpc.cli import validate
+
+    monkeypatch.setenv("CC", "no-such-compiler")
+    monkeypatch.setenv("PATH", str(tmp_path))
+
+    def needs_a_compiler(progress):
+        compile_functions([_pair()[1]], "nothing")
+
+    monkeypatch.setattr(validate, "run_validation", needs_a_compiler)
+    assert cli.main(["validate", "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("speedmpc: error: no C compiler found")

@@ -12,7 +12,7 @@ from speedmpc.models.trim import cruise_point
 
 
 def road_load(params, v, grade=0.0, headwind=0.0, payload=0.0):
-    """Aero + rolling + grade force [N], written out from SPEC §3 (independent of the model code)."""
+    """Aero + rolling + grade force [N], written out from docs/physics.md (independent of the model code)."""
     b = params.body
     m = b.mass + payload
     aero = 0.5 * AIR_DENSITY * b.drag_coefficient * b.frontal_area * (v + headwind) * abs(v + headwind)

@@ -1,8 +1,8 @@
-"""The LPF baseline (SPEC §6) against values worked out by hand from the SPEC's equations.
+"""The LPF baseline (docs/lpf_sumo.md) against values worked out by hand from its equations.
 
-Every expected value below is written out from SPEC §6 steps 1-5 (SUMO's CC) or from the
+Every expected value below is written out from steps 1-5 of docs/lpf_sumo.md (SUMO's CC) or from the
 thesis's eqs. 27-30 (ThesisLPF), not computed by the module under test. Where SUMO 1.28
-itself differs from SPEC §6's wording (found by running it, ``tests/test_sumo_lpf.py``) the
+itself differs from the wording of its documentation (found by running it, ``tests/test_sumo_lpf.py``) the
 hand computation follows SUMO and says so: the requested speed is floored at 0.001 m/s, the
 vType's maxSpeed does not cap a CC vehicle, and the lag's state is the acceleration SUMO
 reports, ``(v[k+1] - v[k])/dt``.
@@ -17,7 +17,7 @@ import pytest
 from speedmpc.mpc.controllers.lpf.laws import LpfResult, SumoCC, ThesisLPF, simulate_lpf, sumo_cc_step, thesis_lpf_step
 
 DT = 0.1
-ALPHA = DT / (0.5 + DT)  # SPEC §6 step 4 with tauEngine = 0.5 s: 1/6
+ALPHA = DT / (0.5 + DT)  # step 4 of docs/lpf_sumo.md with tauEngine = 0.5 s: 1/6
 BETA = DT / (0.3 + DT)  # thesis eq. 29 with γ = 0.3 s: 0.25
 
 
@@ -142,7 +142,7 @@ def test_vtype_decel_clamps_with_lag_after_a_few_steps():
 
 def test_vtype_max_speed_does_not_cap_the_cc():
     # SUMO 1.28 (measured, tests/test_sumo_lpf.py): maxSpeed acts only through
-    # MSCFModel::maxNextSpeed, which the CC overrides with v + accel dt. SPEC §6 step 2's
+    # MSCFModel::maxNextSpeed, which the CC overrides with v + accel dt. A cap
     # min(laneMaxV, maxSpeed) would hold a car with maxSpeed 20 m/s at 20 m/s.
     settings = SumoCC.passenger(lane_speed_limit=36.11, vtype_max_speed=20.0)
     one = simulate_lpf(settings, 25.0, 0.1, speed0=19.9)

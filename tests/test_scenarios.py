@@ -118,7 +118,7 @@ def test_short_version_of_each_closed_loop_scenario_runs(name):
 
 # --------------------------------------------------------------------------- 4. NEDC
 
-SPEC_ECE15 = [
+ECE15_BREAKPOINTS = [
     (0, 0),
     (11, 0),
     (15, 15),
@@ -146,7 +146,7 @@ SPEC_ECE15 = [
     (188, 0),
     (195, 0),
 ]
-SPEC_EUDC = [
+EUDC_BREAKPOINTS = [
     (0, 0),
     (20, 0),
     (25, 15),
@@ -170,12 +170,12 @@ SPEC_EUDC = [
     (380, 0),
     (400, 0),
 ]
-"""SPEC §9 breakpoints (typed again here, independent of speedmpc.scenarios.cycles)."""
+"""NEDC breakpoints of docs/cycles.md (typed again here, independent of speedmpc.scenarios.cycles)."""
 
 
-def _spec_breakpoints():
-    points = [(t + 195 * i, v) for i in range(4) for t, v in SPEC_ECE15]
-    points += [(t + 780, v) for t, v in SPEC_EUDC]
+def _nedc_breakpoints():
+    points = [(t + 195 * i, v) for i in range(4) for t, v in ECE15_BREAKPOINTS]
+    points += [(t + 780, v) for t, v in EUDC_BREAKPOINTS]
     return points
 
 
@@ -209,13 +209,13 @@ def test_nedc_speed_at_breakpoints(t, kmh):
     assert load_scenario("car_nedc").speed_ref(float(t)) / KMH == pytest.approx(kmh, abs=1e-9)
 
 
-def test_nedc_follows_every_spec_breakpoint():
+def test_nedc_follows_every_breakpoint():
     cycle = nedc()
-    t_spec, v_spec = np.array(_spec_breakpoints(), dtype=float).T
-    assert np.allclose(np.interp(t_spec, cycle.time, cycle.speed) / KMH, v_spec, atol=1e-9)
-    # and nothing else in between: the cycle is linear between the SPEC breakpoints
+    t_bp, v_bp = np.array(_nedc_breakpoints(), dtype=float).T
+    assert np.allclose(np.interp(t_bp, cycle.time, cycle.speed) / KMH, v_bp, atol=1e-9)
+    # and nothing else in between: the cycle is linear between the breakpoints
     t_fine = np.arange(0.0, 1180.0, 0.5)
-    assert np.allclose(np.interp(t_fine, cycle.time, cycle.speed) / KMH, np.interp(t_fine, t_spec, v_spec), atol=1e-9)
+    assert np.allclose(np.interp(t_fine, cycle.time, cycle.speed) / KMH, np.interp(t_fine, t_bp, v_bp), atol=1e-9)
 
 
 def test_nedc_scenario_reference_and_repeat(tmp_path):
@@ -454,7 +454,7 @@ LOAD_CASES = [
 ]
 assert len(LOAD_CASES) >= 20
 
-# Controller settings are checked by mpc/study.py when the scenario runs (very short scenarios).
+# Controller settings are checked by mpc/controllers/registry.py when the scenario runs (very short scenarios).
 RUN_CASES = [
     ("unknown_mpc_setting", _sub('solver = "sqp"', 'solver = "sqp"\nfoo = 1'), "controllers.mpc.foo"),
     ("fixed_mpc_setting", _sub('solver = "sqp"', 'solver = "sqp"\nsample_time = 0.1'), "controllers.mpc.sample_time"),

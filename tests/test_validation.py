@@ -20,7 +20,7 @@ FIGURES = {
     "80-125 km/h",
     "0-135.2 km/h",
 }
-# Rows whose source states its test conditions clearly (SPEC §5): the model must be within 10 %.
+# Rows whose source states its test conditions clearly (docs/validation.md): the model must be within 10 %.
 CLEAR_ROWS = {
     ("car", "0-100 km/h", 6.3),
     ("car", "0-200 km/h", 24.3),

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from speedmpc.models.errors import VehicleFileError
-from speedmpc.models.vehicle_file import SCHEMA, bundled_vehicle_names, bundled_vehicle_path, load_vehicle
+from speedmpc.models.vehicle_file import SCHEMA, bundled_vehicle_names, load_vehicle, vehicle_path
 
 RAD_PER_RPM = 2.0 * math.pi / 60.0
 VEHICLES = Path(__file__).resolve().parent.parent / "models" / "vehicles"
@@ -410,7 +410,7 @@ def test_bad_file_cases_are_many_and_distinct():
 def test_bundled_vehicle_loads_with_a_source_for_every_field(name):
     params = load_vehicle(name)
     raw = _raw(name)
-    assert params.source_file == str(bundled_vehicle_path(name))
+    assert params.source_file == str(vehicle_path(name))
     in_file = {f"{section}.{key}" for section in SCHEMA for key in raw[section]}
     required = {
         f"{section}.{key}" for section, fields in SCHEMA.items() for key, spec in fields.items() if spec.required

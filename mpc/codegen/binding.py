@@ -19,7 +19,7 @@ import numpy as np
 
 from speedmpc.models.dynamics import VehicleModel
 from speedmpc.models.errors import SpeedmpcError
-from speedmpc.mpc.controllers.base import Command, Controller, Observation
+from speedmpc.mpc.controllers.base import OK, Command, Controller, Fallback, Observation
 from speedmpc.mpc.controllers.pi.controller import PIController, PISettings
 
 STATUS_NAMES = (
@@ -32,7 +32,7 @@ STATUS_NAMES = (
     "not_initialised",
 )
 """Names of the C step's status codes (``enum speedmpc_status``), as the Python controller names them."""
-SOURCES = ("", "shifted_plan", "none")
+SOURCES = (Fallback.NONE, Fallback.SHIFTED_PLAN, "none")
 """Command sources of the C step (``enum speedmpc_source``): plan, shifted plan, none."""
 
 _DOUBLE_P = ctypes.POINTER(ctypes.c_double)
@@ -241,13 +241,13 @@ class ExportedMPCController(Controller):
         out = self.solve(observation)
         status = STATUS_NAMES[out.status] if 0 <= out.status < len(STATUS_NAMES) else f"status {out.status}"
         source = SOURCES[out.source]
-        if source == "":
+        if source == Fallback.NONE:
             self.fallback_pi.integral = 0.0
-            return Command(out.throttle, out.brake, "ok", time.perf_counter() - start, out.iterations, "")
-        if source == "shifted_plan":
+            return Command(out.throttle, out.brake, OK, time.perf_counter() - start, out.iterations)
+        if source == Fallback.SHIFTED_PLAN:
             return Command(out.throttle, out.brake, status, time.perf_counter() - start, out.iterations, source)
         pi = self.fallback_pi.step(observation)
-        return Command(pi.throttle, pi.brake, status, time.perf_counter() - start, out.iterations, "pi")
+        return Command(pi.throttle, pi.brake, status, time.perf_counter() - start, out.iterations, Fallback.PI)
 
 
 class ExportedPlant:

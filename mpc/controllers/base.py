@@ -11,10 +11,26 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from enum import StrEnum
 
 import numpy as np
 
+from speedmpc.models.checks import require_integer, require_positive
 from speedmpc.scenarios.case import Preview
+
+OK = "ok"
+""":attr:`Command.status` of a command from the controller's primary law; any other status is a failure."""
+
+
+class Fallback(StrEnum):
+    """What was applied instead of the primary law's command (:attr:`Command.fallback`)."""
+
+    NONE = ""
+    """Nothing: the primary law's command."""
+    SHIFTED_PLAN = "shifted_plan"
+    """The previous successful plan of a predictive controller, shifted by one sample."""
+    PI = "pi"
+    """The controller's PI fallback."""
 
 
 @dataclass(frozen=True)
@@ -58,22 +74,22 @@ class Command:
     throttle, brake : float
         Both in [0, 1].
     status : str
-        ``"ok"``, or the solver's status when it failed (then ``fallback`` names what was
+        :data:`OK`, or the solver's status when it failed (then ``fallback`` names what was
         applied instead).
     solve_time : float
         Wall time of the controller's computation [s].
     iterations : int
         Solver iterations (0 for controllers without a solver).
-    fallback : str
-        ``""`` when the primary law was applied, else ``"shifted_plan"`` or ``"pi"``.
+    fallback : Fallback
+        What was applied instead of the primary law's command, if anything.
     """
 
     throttle: float
     brake: float
-    status: str = "ok"
+    status: str = OK
     solve_time: float = 0.0
     iterations: int = 0
-    fallback: str = ""
+    fallback: Fallback = Fallback.NONE
 
 
 class Controller(ABC):
@@ -82,12 +98,9 @@ class Controller(ABC):
     name: str = "controller"
 
     def __init__(self, sample_time: float, horizon: int = 0):
-        if not (sample_time > 0 and np.isfinite(sample_time)):
-            raise ValueError(
-                f"{type(self).__name__}: sample_time = {sample_time!r}: must be a positive number of seconds"
-            )
-        if not (isinstance(horizon, int) and horizon >= 0):
-            raise ValueError(f"{type(self).__name__}: horizon = {horizon!r}: must be an integer >= 0")
+        owner = type(self).__name__
+        require_positive(owner, "sample_time", sample_time, "must be a positive number of seconds")
+        require_integer(owner, "horizon", horizon, 0)
         self.sample_time = float(sample_time)
         self.horizon = horizon
 

@@ -19,15 +19,21 @@ fallback is a PI tuned like the scenario's PI.
 from __future__ import annotations
 
 import dataclasses
-import math
+from collections.abc import Callable
+from dataclasses import dataclass
 
+from speedmpc.models.checks import is_finite_real
 from speedmpc.models.constants import KMH
 from speedmpc.models.dynamics import VehicleModel
+from speedmpc.models.errors import SettingError
+from speedmpc.mpc.controllers.base import Controller
+from speedmpc.mpc.controllers.lpf.costing import run_lpf
 from speedmpc.mpc.controllers.lpf.laws import SumoCC, ThesisLPF
 from speedmpc.mpc.controllers.nmpc.controller import MPCController, MPCSettings
 from speedmpc.mpc.controllers.pi.controller import PIController, PISettings
 from speedmpc.mpc.controllers.pi.tuning import tune_pi
-from speedmpc.scenarios.case import ComfortLimits
+from speedmpc.mpc.simulation.closed_loop import ClosedLoopResult
+from speedmpc.scenarios.case import ComfortLimits, DrivingCase
 from speedmpc.scenarios.errors import ScenarioFileError
 from speedmpc.scenarios.scenario import Scenario
 
@@ -54,11 +60,9 @@ def _settings(scenario: Scenario, name: str, cls, table: dict, fixed: dict, extr
 
 def _setting_error(scenario: Scenario, name: str, table: dict, exc: Exception) -> ScenarioFileError:
     """A settings error as a scenario error naming ``controllers.<name>.<field>`` where it can."""
-    message = str(exc)
-    for key, value in table.items():
-        if f": {key} = " in message:
-            return ScenarioFileError(scenario.path, f"controllers.{name}.{key}", value, message.split(": ", 2)[-1])
-    return ScenarioFileError(scenario.path, f"controllers.{name}", table, message)
+    if isinstance(exc, SettingError) and exc.field in table:
+        return ScenarioFileError(scenario.path, f"controllers.{name}.{exc.field}", exc.value, exc.allowed)
+    return ScenarioFileError(scenario.path, f"controllers.{name}", table, str(exc))
 
 
 def _check_pi_table(scenario: Scenario, table: dict) -> None:
@@ -72,7 +76,7 @@ def _check_pi_table(scenario: Scenario, table: dict) -> None:
             )
     for key in ("crossover", "phase_margin", "tune_speed_kmh"):
         value = table.get(key, 1.0)
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+        if not (is_finite_real(value) and value > 0):
             raise ScenarioFileError(scenario.path, f"controllers.pi.{key}", value, "must be a positive number")
 
 
@@ -128,6 +132,61 @@ def mpc_settings(scenario: Scenario, model: VehicleModel) -> tuple[MPCSettings, 
     return _settings(scenario, "mpc", MPCSettings, scenario.controllers.get("mpc", {}), fixed), fallback
 
 
+def _check_mpc_table(scenario: Scenario, table: dict) -> None:
+    _settings(scenario, "mpc", MPCSettings, table, {"sample_time": scenario.sample_time, "comfort": scenario.comfort})
+
+
+def _build_mpc(scenario: Scenario, model: VehicleModel) -> MPCController:
+    return MPCController(model, *mpc_settings(scenario, model))
+
+
+def _build_pi(scenario: Scenario, model: VehicleModel) -> PIController:
+    return PIController(model, _pi_settings(scenario, model, scenario.controllers.get("pi", {}), scenario.comfort))
+
+
+def _run_lpf(scenario: Scenario, model: VehicleModel, case: DrivingCase) -> ClosedLoopResult:
+    return run_lpf(model, case, lpf_settings(scenario, scenario.controllers["lpf"]))
+
+
+@dataclass(frozen=True)
+class ControllerEntry:
+    """How the controller of a scenario's ``[controllers.<name>]`` table is checked, built and run.
+
+    Attributes
+    ----------
+    name : str
+        The table name.
+    check_table : callable
+        ``check_table(scenario, table)`` raises :class:`ScenarioFileError` for an unknown or
+        invalid setting, without building anything.
+    build : callable or None
+        ``build(scenario, model) -> Controller`` for a feedback controller run on the plant.
+    run_baseline : callable or None
+        ``run_baseline(scenario, model, case) -> ClosedLoopResult`` for a baseline that is not
+        a feedback controller (the LPF: a kinematic trajectory costed on the vehicle).
+    """
+
+    name: str
+    check_table: Callable[[Scenario, dict], None]
+    build: Callable[[Scenario, VehicleModel], Controller] | None = None
+    run_baseline: Callable[[Scenario, VehicleModel, DrivingCase], ClosedLoopResult] | None = None
+
+    @property
+    def feedback(self) -> bool:
+        """Whether this is a feedback controller run in closed loop on the plant."""
+        return self.build is not None
+
+
+REGISTRY: dict[str, ControllerEntry] = {
+    "mpc": ControllerEntry("mpc", _check_mpc_table, build=_build_mpc),
+    "pi": ControllerEntry("pi", _check_pi_table, build=_build_pi),
+    "lpf": ControllerEntry("lpf", lpf_settings, run_baseline=_run_lpf),
+}
+"""The controllers by table name, in the order of :data:`speedmpc.scenarios.scenario.CONTROLLERS`."""
+FEEDBACK_CONTROLLERS = tuple(name for name, entry in REGISTRY.items() if entry.feedback)
+"""Names of the feedback controllers (those :func:`build_controller` builds)."""
+
+
 def check_controller_tables(scenario: Scenario) -> None:
     """Check a scenario's controller tables without building the controllers (no tuning, no solver).
 
@@ -136,28 +195,17 @@ def check_controller_tables(scenario: Scenario) -> None:
     ScenarioFileError
         Naming ``controllers.<name>.<setting>`` for an unknown or invalid setting.
     """
-    fixed = {"sample_time": scenario.sample_time, "comfort": scenario.comfort}
     for name, table in scenario.controllers.items():
-        if name == "mpc":
-            _settings(scenario, "mpc", MPCSettings, table, fixed)
-        elif name == "pi":
-            _check_pi_table(scenario, table)
-        elif name == "lpf":
-            lpf_settings(scenario, table)
+        REGISTRY[name].check_table(scenario, table)
 
 
-def build_controller(scenario: Scenario, model: VehicleModel, name: str) -> MPCController | PIController:
-    """The feedback controller ``name`` (``"mpc"`` or ``"pi"``) as the scenario configures it.
+def build_controller(scenario: Scenario, model: VehicleModel, name: str) -> Controller:
+    """The feedback controller ``name`` (one of :data:`FEEDBACK_CONTROLLERS`) as the scenario configures it.
 
     The scenario's sample time and comfort limits apply; the MPC's fallback is a PI tuned
     like the scenario's PI. Raises :class:`ScenarioFileError` for a bad setting.
     """
-    comfort = scenario.comfort
-    table = scenario.controllers.get(name, {})
-    if name == "pi":
-        return PIController(model, _pi_settings(scenario, model, table, comfort))
-    if name != "mpc":
-        raise ValueError(f"build_controller: name = {name!r}: must be 'mpc' or 'pi'")
-    return MPCController(model, *mpc_settings(scenario, model))
-
-
+    entry = REGISTRY.get(name)
+    if entry is None or entry.build is None:
+        raise ValueError(f"build_controller: name = {name!r}: must be one of {list(FEEDBACK_CONTROLLERS)}")
+    return entry.build(scenario, model)

@@ -11,8 +11,6 @@ writes the plant's and the LPF's trajectories and their times to speed. ``compar
 
 from __future__ import annotations
 
-import csv
-import io
 import json
 import math
 from pathlib import Path
@@ -22,69 +20,23 @@ from matplotlib.figure import Figure
 
 from speedmpc.models.constants import KMH
 from speedmpc.mpc.atomic import save_figure, write_text
+from speedmpc.mpc.controllers.base import OK
+from speedmpc.mpc.reporting.formats import COLORS, METRIC_LABELS, cell, csv_table, json_safe, markdown_table
 from speedmpc.mpc.simulation.closed_loop import SERIES, ClosedLoopResult
 from speedmpc.mpc.simulation.metrics import METRIC_NAMES
 from speedmpc.scenarios.scenario import Scenario
-
-COLORS = {"mpc": "tab:blue", "pi": "tab:orange", "lpf": "tab:green", "sumo_cc": "tab:red"}
-METRIC_LABELS = {
-    "rms_speed_error_mps": "RMS speed error [m/s]",
-    "fuel_l_per_100km": "fuel [l/100 km]",
-    "rms_jerk_mps3": "RMS jerk [m/s³]",
-    "solve_time_median_ms": "median computation per step [ms]",
-}
-"""The metrics ``compare.png`` shows, with their axis labels."""
-
-
-def _csv(rows: list[list], header: list[str]) -> str:
-    buffer = io.StringIO()
-    writer = csv.writer(buffer, lineterminator="\n")
-    writer.writerow(header)
-    writer.writerows(rows)
-    return buffer.getvalue()
-
-
-def _fmt(value) -> str:
-    if isinstance(value, (bool, np.bool_)):
-        return str(int(value))
-    if isinstance(value, (int, np.integer)):
-        return str(int(value))
-    if isinstance(value, (float, np.floating)):
-        return "" if not math.isfinite(value) else f"{value:.6g}"
-    return str(value)
 
 
 def series_csv(result: ClosedLoopResult) -> str:
     """The time series of one controller as CSV (columns :data:`SERIES`)."""
     columns = [result.series[name] for name in SERIES]
-    rows = [[_fmt(col[k]) for col in columns] for k in range(len(columns[0]))]
-    return _csv(rows, list(SERIES))
+    rows = [[cell(col[k]) for col in columns] for k in range(len(columns[0]))]
+    return csv_table(rows, list(SERIES))
 
 
 def metrics_rows(results: dict[str, ClosedLoopResult]) -> list[dict]:
     """One dict per controller: ``controller`` then every metric."""
     return [{"controller": name, **{m: r.metrics[m] for m in METRIC_NAMES}} for name, r in results.items()]
-
-
-def _short(value) -> str:
-    """A table cell: integers as they are, other numbers to 3 decimals, nan as a dash."""
-    if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
-        return str(int(value))
-    return "–" if not math.isfinite(value) else f"{value:.3f}"
-
-
-def _json_safe(value):
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
-def _markdown_metrics(rows: list[dict], columns: list[str]) -> str:
-    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
-    for row in rows:
-        cells = [row[c] if isinstance(row[c], str) else _short(row[c]) for c in columns]
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
 
 
 def _overlay(results, title, ylabel, key, scale=1.0, extra=None, step=False) -> Figure:
@@ -165,8 +117,8 @@ def summary_markdown(scenario: Scenario, results: dict[str, ClosedLoopResult]) -
     return (
         f"# {scenario.name}\n\n{scenario.description}\n\nVehicle: {scenario.vehicle.name}; "
         f"{scenario.duration:g} s at a sample time of {scenario.sample_time:g} s.\n\n"
-        + _markdown_metrics(rows, main)
-        + "\nAll metrics are in `metrics.csv`; definitions in `mpc/metrics.py`.\n\n"
+        + markdown_table(rows, main)
+        + "\nAll metrics are in `metrics.csv`; definitions in `mpc/simulation/metrics.py`.\n\n"
         + "\n".join(notes)
         + "\n"
     )
@@ -181,7 +133,7 @@ def write_run(out_dir: str | Path, scenario: Scenario, results: dict) -> list[Pa
     rows = metrics_rows(results)
     written.append(
         write_text(
-            out / "metrics.csv", _csv([[_fmt(row[c]) for c in row] for row in rows], ["controller", *METRIC_NAMES])
+            out / "metrics.csv", csv_table([[cell(row[c]) for c in row] for row in rows], ["controller", *METRIC_NAMES])
         )
     )
     written.append(
@@ -191,7 +143,7 @@ def write_run(out_dir: str | Path, scenario: Scenario, results: dict) -> list[Pa
                 {
                     "scenario": scenario.name,
                     "vehicle": scenario.vehicle.name,
-                    "controllers": [{k: _json_safe(v) for k, v in row.items()} for row in rows],
+                    "controllers": [{k: json_safe(v) for k, v in row.items()} for row in rows],
                 },
                 indent=2,
             )
@@ -216,12 +168,12 @@ def _write_open_loop(out: Path, scenario: Scenario, results: dict) -> list[Path]
     top, bottom = fig.subplots(2, 1, sharex=True)
     for label, (plant, lpf) in results.items():
         target = scenario.open_loop.lpf_desired_speed if label == "full" else float(label.split("-")[1]) * KMH
-        rows = [[_fmt(t), _fmt(v), _fmt(a), _fmt(g)] for t, v, a, g in zip(plant.t, plant.v, plant.a, plant.gear)]
-        written.append(write_text(out / f"plant_{label}.csv", _csv(rows, ["t", "v", "a", "gear"])))
+        rows = [[cell(t), cell(v), cell(a), cell(g)] for t, v, a, g in zip(plant.t, plant.v, plant.a, plant.gear)]
+        written.append(write_text(out / f"plant_{label}.csv", csv_table(rows, ["t", "v", "a", "gear"])))
         lpf_a = np.append(lpf.a, lpf.a[-1] if len(lpf.a) else 0.0)
-        rows = [[_fmt(t), _fmt(v), _fmt(a)] for t, v, a in zip(lpf.t, lpf.v, lpf_a)]
-        written.append(write_text(out / f"lpf_{label}.csv", _csv(rows, ["t", "v", "a"])))
-        lines.append(f"| {label} | {_fmt(plant.time_to_speed(target))} | {_fmt(lpf.time_to_speed(target))} |")
+        rows = [[cell(t), cell(v), cell(a)] for t, v, a in zip(lpf.t, lpf.v, lpf_a)]
+        written.append(write_text(out / f"lpf_{label}.csv", csv_table(rows, ["t", "v", "a"])))
+        lines.append(f"| {label} | {cell(plant.time_to_speed(target))} | {cell(lpf.time_to_speed(target))} |")
         line = top.plot(plant.t, plant.v / KMH, label=f"plant {label}")[0]
         top.plot(lpf.t, lpf.v / KMH, ls="--", color=line.get_color(), label=f"LPF {label}")
         bottom.plot(plant.t, plant.a, color=line.get_color())
@@ -244,7 +196,7 @@ def compare_rows(runs: list[tuple[Scenario, dict[str, ClosedLoopResult]]]) -> li
     for scenario, results in runs:
         for row in metrics_rows(results):
             statuses = results[row["controller"]].series["solver_status"]
-            not_ok = int(np.count_nonzero(statuses != "ok"))
+            not_ok = int(np.count_nonzero(statuses != OK))
             rows.append(
                 {
                     "scenario": scenario.name,
@@ -291,7 +243,7 @@ def write_compare(out_dir: str | Path, runs: list[tuple[Scenario, dict[str, Clos
     out = Path(out_dir)
     rows = compare_rows(runs)
     header = ["scenario", "vehicle", "controller", *METRIC_NAMES, "not_ok_samples"]
-    written = [write_text(out / "compare.csv", _csv([[_fmt(r[c]) for c in header] for r in rows], header))]
+    written = [write_text(out / "compare.csv", csv_table([[cell(r[c]) for c in header] for r in rows], header))]
     columns = [
         "scenario",
         "controller",
@@ -310,7 +262,7 @@ def write_compare(out_dir: str | Path, runs: list[tuple[Scenario, dict[str, Clos
         "one folder per scenario holds its time series, metrics and figures. `not_ok_samples` counts samples "
         "whose status was not `ok`: failed MPC solves (each replaced by a counted fallback) and, for the LPF, "
         "samples at which the vehicle cannot deliver the LPF's trajectory (the LPF knows no vehicle forces).\n\n"
-        + _markdown_metrics(rows, columns)
+        + markdown_table(rows, columns)
     )
     written.append(write_text(out / "compare.md", text))
     written.append(save_figure(compare_figure(rows), out / "compare.png", dpi=110))

@@ -18,7 +18,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from speedmpc.mpc.atomic import save_figure, write_text
-from speedmpc.mpc.reporting.runs import COLORS, METRIC_LABELS, _csv, _fmt, _markdown_metrics
+from speedmpc.mpc.reporting.formats import COLORS, METRIC_LABELS, cell, csv_table, markdown_table
 from speedmpc.mpc.simulation.metrics import METRIC_NAMES
 
 SUMMARY_METRICS = ("rms_speed_error_mps", "fuel_l_per_100km")
@@ -92,7 +92,7 @@ def summary_figure(rows: list[dict], parameters: list[str]) -> Figure | None:
     fig = Figure(figsize=(3.2 * len(groups) + 1.0, 2.6 * len(SUMMARY_METRICS)), layout="constrained")
     axes = np.atleast_2d(fig.subplots(len(SUMMARY_METRICS), len(groups), squeeze=False))
     for column, group in enumerate(groups):
-        title = group[0] + "".join(f"\n{p} = {_fmt(v)}" for p, v in zip(others, group[1:]))
+        title = group[0] + "".join(f"\n{p} = {cell(v)}" for p, v in zip(others, group[1:]))
         axes[0, column].set_title(title, fontsize="small")
         for line, metric in enumerate(SUMMARY_METRICS):
             ax = axes[line, column]
@@ -122,14 +122,14 @@ def write_aggregate(
     out = Path(out_dir)
     rows = aggregate_rows(records, parameters)
     header = ["key", "scenario", "vehicle", "controller", *parameters, *METRIC_NAMES, "not_ok_samples"]
-    written = [write_text(out / "aggregate.csv", _csv([[_fmt(r[c]) for c in header] for r in rows], header))]
+    written = [write_text(out / "aggregate.csv", csv_table([[cell(r[c]) for c in header] for r in rows], header))]
     columns = ["scenario", "controller", *parameters, *TABLE_METRICS]
     status = ", ".join(f"{n} {s}" for s, n in sorted(counts.items()))
     text = (
         f"# Sweep {study_name}\n\n{description}\n\nWritten by `speedmpc sweep`; runs: {status}. "
         "One record per run is in `runs/` (key = hash of the run's parameters); metric definitions in "
         "`mpc/metrics.py`; `not_ok_samples` counts samples whose controller status was not `ok` (for the MPC each "
-        "applied a counted fallback).\n\n" + _markdown_metrics(rows, columns)
+        "applied a counted fallback).\n\n" + markdown_table(rows, columns)
     )
     written.append(write_text(out / "aggregate.md", text))
     fig = summary_figure(rows, parameters)

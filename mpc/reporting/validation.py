@@ -1,6 +1,6 @@
 """Write the open-loop validation: CSV and Markdown tables and thesis-style figures.
 
-``validation.csv`` and ``validation.md`` hold the rows of SPEC §5 for the production car
+``validation.csv`` and ``validation.md`` hold the rows of docs/validation.md for the production car
 (``car``) and the truck; ``validation_thesis_engine.csv`` holds the car rows again for the
 thesis's tuned-engine curve. Figures show speed and acceleration against time like the
 thesis's Fig. 24-33.

@@ -9,12 +9,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from enum import StrEnum
 
 import numpy as np
 
 from speedmpc.models.dynamics import OUTPUT_NAMES, VehicleModel
 from speedmpc.models.gears import Gearbox
-from speedmpc.models.simulate import Plant
+from speedmpc.models.simulate import Plant, StepInputs
 from speedmpc.models.trim import cruise_point
 from speedmpc.mpc.controllers.base import Command, Controller, Observation
 from speedmpc.mpc.simulation.metrics import compute_metrics
@@ -65,10 +66,22 @@ class LoopState:
     previous: tuple[float, float]
 
 
+class ResultKind(StrEnum):
+    """How a :class:`ClosedLoopResult` was obtained."""
+
+    CLOSED_LOOP = "closed_loop"
+    """A feedback controller drove the plant; ``solver_status`` is each command's status."""
+    COSTED_TRAJECTORY = "costed_trajectory"
+    """A kinematic speed trajectory (the LPF, SUMO's CC) costed on the vehicle by quasi-static
+    inversion; ``solver_status`` says per sample whether the vehicle can deliver it
+    (:data:`~speedmpc.mpc.controllers.base.OK` or ``"infeasible"``)."""
+
+
 @dataclass
 class ClosedLoopResult:
-    """Time series of one closed-loop run at the controller samples, its metrics and status.
+    """Time series of one run at the controller samples, its metrics and status.
 
+    ``kind`` says whether a controller drove the plant or a trajectory was costed on it.
     ``series`` holds :data:`SERIES` (``solver_status`` as strings) plus ``wheel_power``
     and ``fallback``; ``metrics`` holds :data:`speedmpc.mpc.simulation.metrics.METRIC_NAMES`. ``final`` is the
     state at the sample after the last one recorded, from which a later segment continues
@@ -82,6 +95,7 @@ class ClosedLoopResult:
     status: str = "finished"
     message: str = ""
     final: LoopState | None = None
+    kind: ResultKind = ResultKind.CLOSED_LOOP
 
     def __getattr__(self, name):
         series = self.__dict__.get("series", {})
@@ -223,37 +237,29 @@ class ClosedLoop:
             raise ValueError(
                 f"ClosedLoop.advance: steps = {steps}: at most {self.substeps - self._substep} left in this sample"
             )
-        command, case, gearbox, dt = self._command, self.case, self.gearbox, self.plant_dt
+        command, dt = self._command, self.plant_dt
         t = (self.k0 + self.k - 1) * self.sample_time
-        x, j, end, chunk = self.x, self._substep, self._substep + steps, steps
-        controls = np.tile([command.throttle, command.brake], (steps, 1))
         if steps:
-            gearbox.update(x[1], command.throttle, dt)
-        while j < end:
-            # one integrator call for the steps left with the gear held; the gearbox is updated
-            # between the steps as it would be step by step, and a change starts a new call
-            factor, m = gearbox.shift_factor, min(chunk, end - j)
-            try:
-                times = t + np.arange(j, j + m) * dt
-                states = self.plant.steps(x, controls[:m], case.payload, gearbox.ratio, factor, times)
-            except RuntimeError:
-                if m == 1:
-                    raise
-                chunk = m // 2  # find the failing step by bisection
-                continue
-            # the gearbox is updated after each step but the sample's last, which waits for the next command
-            used, changed = gearbox.replay(states[: min(len(states), end - j - 1), 1], command.throttle, dt)
-            consumed = used if changed else min(len(states), end - j)
-            x, j = states[consumed - 1], j + consumed
-        self._substep += steps
-        self.x = x
-        if self._substep == self.substeps and not np.all(np.isfinite(x)):
-            self.status, self.message, self._last = (
-                "failed",
-                f"non-finite plant state at t = {t + self.sample_time:.2f} s",
-                self.k - 1,
+            self.gearbox.update(self.x[1], command.throttle, dt)  # the update after the previous step
+            inputs = StepInputs(command.throttle, command.brake, dt, self.substeps)
+            # the gearbox update after this call's last step waits for the next call (or command)
+            run = self.plant.advance(
+                self.x,
+                self.gearbox,
+                inputs,
+                self._substep + steps,
+                self.case.payload,
+                t,
+                start=self._substep,
+                first_chunk=steps,
+                power_of_two_chunks=False,
+                replay_last=False,
             )
-        return x
+            self.x = run.x
+            if run.status == "failed":
+                self.status, self.message, self._last = "failed", f"plant {run.message}", self.k - 1
+        self._substep += steps
+        return self.x
 
     def result(self) -> ClosedLoopResult:
         """The :class:`ClosedLoopResult` of the samples taken so far."""

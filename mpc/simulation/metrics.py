@@ -37,6 +37,8 @@ import math
 
 import numpy as np
 
+from speedmpc.mpc.controllers.base import OK
+
 METRIC_NAMES = (
     "rms_speed_error_mps",
     "max_speed_error_mps",
@@ -160,7 +162,7 @@ def failure_counts(statuses, fallbacks) -> dict[str, int]:
     sample applied a fallback; ``fallback_applied`` counts the samples with a fallback command.
     """
     statuses = np.asarray(statuses, dtype=object)
-    kinds, counts = np.unique(statuses[statuses != "ok"].astype(str), return_counts=True)
+    kinds, counts = np.unique(statuses[statuses != OK].astype(str), return_counts=True)
     out = {str(kind): int(count) for kind, count in zip(kinds, counts)}
     out["fallback_applied"] = int(np.count_nonzero(np.asarray(fallbacks, dtype=bool)))
     return out

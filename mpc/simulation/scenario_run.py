@@ -8,12 +8,11 @@ from speedmpc.models.constants import KMH
 from speedmpc.models.dynamics import VehicleModel, build_vehicle
 from speedmpc.models.simulate import SimulationResult, simulate
 from speedmpc.models.trim import cruise_point
-from speedmpc.mpc.controllers.lpf.costing import run_lpf
 from speedmpc.mpc.controllers.lpf.laws import ThesisLPF, simulate_lpf
-from speedmpc.mpc.controllers.registry import build_controller, lpf_settings
+from speedmpc.mpc.controllers.registry import REGISTRY
 from speedmpc.mpc.simulation.closed_loop import run_closed_loop
 from speedmpc.scenarios.errors import ScenarioFileError
-from speedmpc.scenarios.scenario import CONTROLLERS, Scenario
+from speedmpc.scenarios.scenario import Scenario
 
 
 def run_scenario(
@@ -40,9 +39,9 @@ def run_scenario(
         return _run_open_loop(scenario, model)
     names = list(scenario.controllers) if controllers is None else controllers
     for name in names:
-        if name not in CONTROLLERS:
+        if name not in REGISTRY:
             raise ScenarioFileError(
-                scenario.path, "controllers", name, f"unknown controller; choose from {list(CONTROLLERS)}"
+                scenario.path, "controllers", name, f"unknown controller; choose from {list(REGISTRY)}"
             )
         if name not in scenario.controllers:
             raise ScenarioFileError(
@@ -55,10 +54,11 @@ def run_scenario(
     results = {}
     for name in names:
         report = (lambda done, total, label=name: progress(label, done, total)) if progress else None
-        if name == "lpf":
-            results[name] = run_lpf(model, case, lpf_settings(scenario, scenario.controllers[name]))
-            continue
-        results[name] = run_closed_loop(model, build_controller(scenario, model, name), case, progress=report)
+        entry = REGISTRY[name]
+        if entry.feedback:
+            results[name] = run_closed_loop(model, entry.build(scenario, model), case, progress=report)
+        else:
+            results[name] = entry.run_baseline(scenario, model, case)
     return results
 
 

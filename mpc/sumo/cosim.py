@@ -12,7 +12,7 @@ SUMO reports equals the plant's. SUMO's own models drive everything else:
 * background traffic (Krauss drivers) on the ego's road, inserted behind the ego, which
   follows it, brakes and queues behind it;
 * in the same run, on its own road, a SUMO-native CC vehicle (``carFollowModel="CC"``,
-  :mod:`speedmpc.mpc.sumo.native`) given the scenario's desired speed, the LPF reference of SPEC §6;
+  :mod:`speedmpc.mpc.sumo.native`) given the scenario's desired speed, the LPF reference (docs/lpf_sumo.md);
   its trajectory is also checked step by step against :func:`speedmpc.mpc.controllers.lpf.laws.simulate_lpf`.
 
 Roads: the bundled network of :mod:`speedmpc.mpc.sumo.native` (two parallel straight single-lane
@@ -41,7 +41,7 @@ from speedmpc.models.dynamics import build_vehicle
 from speedmpc.models.errors import SpeedmpcError
 from speedmpc.mpc.controllers.lpf.costing import cost_trajectory
 from speedmpc.mpc.controllers.lpf.laws import SumoCC, simulate_lpf
-from speedmpc.mpc.controllers.registry import build_controller, lpf_settings
+from speedmpc.mpc.controllers.registry import FEEDBACK_CONTROLLERS, build_controller, lpf_settings
 from speedmpc.mpc.simulation.closed_loop import ClosedLoop, ClosedLoopResult, result_metrics
 from speedmpc.mpc.sumo.native import (
     EGO_EDGE,
@@ -65,8 +65,6 @@ EGO_START = 300.0
 """Lane position [m] of the ego at the start (room for the background traffic behind it)."""
 BACKGROUND_VEHICLES = 4
 """Background vehicles inserted behind the ego on the bundled road or a ``network``."""
-FEEDBACK_CONTROLLERS = ("mpc", "pi")
-"""Controllers that can drive the ego (the LPF is SUMO's own CC: the reference vehicle)."""
 TRACE_COLUMNS = (
     "t",
     "ego_v_sumo",

@@ -1,4 +1,4 @@
-"""Real SUMO, headless: the bundled road and SUMO's own CC cruise-control vehicle (SPEC §6).
+"""Real SUMO, headless: the bundled road and SUMO's own CC cruise-control vehicle (docs/lpf_sumo.md).
 
 This module drives the real thing, SUMO 1.28 through ``libsumo`` (the optional extra
 ``sumo``: ``pip install -e '.[sumo]'``), so that :mod:`speedmpc.mpc.controllers.lpf.laws` can be checked against
@@ -12,7 +12,7 @@ from ``road.nod.xml`` and ``road.edg.xml`` beside it; :func:`build_network` rema
 has two parallel straight single-lane roads, 25 km long, speed limit 36.11 m/s: ``ego``
 (the co-simulated vehicle and SUMO background traffic) and ``reference`` (SUMO's CC
 vehicle, alone, so that its ACC never sees a leader within its 250 m radar range and
-acts as the pure cruise control of SPEC §6).
+acts as the pure cruise control of docs/lpf_sumo.md).
 
 :func:`run_sumo_cc` runs one CC vehicle configured from a :class:`speedmpc.mpc.controllers.lpf.laws.SumoCC`
 and returns its per-step speeds with the indexing of :func:`speedmpc.mpc.controllers.lpf.laws.simulate_lpf`
@@ -139,7 +139,7 @@ def _xml_number(value: float) -> str:
 
 
 def cc_vtype_xml(vtype_id: str, settings: SumoCC) -> str:
-    """A ``<vType>`` of SUMO's CC model with the settings of ``settings`` (SPEC §6).
+    """A ``<vType>`` of SUMO's CC model with the settings of ``settings`` (docs/lpf_sumo.md).
 
     ``accel``, ``decel``, ``maxSpeed``, ``tauEngine``, ``ccAccel``, ``ccDecel`` and ``kp`` are
     vType attributes; ``speedFactor = 1`` with ``speedDev = 0`` makes ``laneMaxV`` before the
@@ -167,7 +167,7 @@ def cc_vtype_xml(vtype_id: str, settings: SumoCC) -> str:
 
 
 def activate_cc(traci, vehicle_id: str, settings: SumoCC, desired: float) -> None:
-    """Switch SUMO's cruise control on for a vehicle just inserted (SPEC §6).
+    """Switch SUMO's cruise control on for a vehicle just inserted (docs/lpf_sumo.md).
 
     ACC (``carFollowModel.ccac = 1``: pure CC with no leader within 250 m), the engine lag
     ``cctau``, the clip ``ccumin``/``ccumax``, the first desired speed ``ccds``, no lane

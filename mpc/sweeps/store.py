@@ -18,24 +18,14 @@ removes temporary files left by a killed writer).
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 from speedmpc.mpc.atomic import write_text
+from speedmpc.mpc.reporting.formats import json_safe
 from speedmpc.scenarios.study import RunSpec
 
 MANIFEST = "manifest.json"
 FINISHED = "finished"
-
-
-def _json_safe(value):
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    return value
 
 
 class ResultsStore:
@@ -114,7 +104,7 @@ class ResultsStore:
             "metrics": outcome.get("metrics", {}),
             "failures": outcome.get("failures", {}),
         }
-        write_text(self.record_path(key), json.dumps(_json_safe(record), indent=1, sort_keys=True) + "\n")
+        write_text(self.record_path(key), json.dumps(json_safe(record), indent=1, sort_keys=True) + "\n")
         self.entries[key] = self._entry(spec, record)
         self.write_manifest()
 
@@ -124,7 +114,7 @@ class ResultsStore:
         for entry in self.entries.values():
             counts[entry["status"]] = counts.get(entry["status"], 0) + 1
         manifest = {"study": self.study_name, "counts": counts, "runs": self.entries}
-        write_text(self.folder / MANIFEST, json.dumps(_json_safe(manifest), indent=1, sort_keys=True) + "\n")
+        write_text(self.folder / MANIFEST, json.dumps(json_safe(manifest), indent=1, sort_keys=True) + "\n")
 
     def records(self) -> list[dict]:
         """The records of all finished runs, in study order."""

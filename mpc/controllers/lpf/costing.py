@@ -19,14 +19,17 @@ import numpy as np
 
 from speedmpc.models.dynamics import VehicleModel
 from speedmpc.models.gears import Gearbox
+from speedmpc.mpc.controllers.base import OK
 from speedmpc.mpc.controllers.lpf.laws import SumoCC, ThesisLPF, simulate_lpf
 from speedmpc.mpc.controllers.pi.controller import ForceMap
-from speedmpc.mpc.simulation.closed_loop import ClosedLoopResult, initial_state
+from speedmpc.mpc.simulation.closed_loop import ClosedLoopResult, ResultKind, initial_state
 from speedmpc.mpc.simulation.metrics import compute_metrics
 from speedmpc.scenarios.case import DrivingCase
 
 INFEASIBLE_TOLERANCE = 0.01
 """Relative force shortfall beyond which a sample counts as infeasible for the vehicle."""
+INFEASIBLE = "infeasible"
+"""Sample status of a costed trajectory where the vehicle cannot deliver the force it needs."""
 
 
 def run_lpf(
@@ -104,7 +107,7 @@ def cost_trajectory(
         brake_max = fmap.brake_capacity(v[k], grade, case.payload)
         throttle, brake, achieved = fmap.command(needed, f0, f1, brake_max)
         shortfall = abs(achieved - needed) > INFEASIBLE_TOLERANCE * max(abs(needed), 1.0)
-        statuses.append("infeasible" if shortfall else "ok")
+        statuses.append(INFEASIBLE if shortfall else OK)
         ratio = model.params.driveline.gear_ratios[gear - 1]
         out = dict(
             zip(
@@ -152,6 +155,6 @@ def cost_trajectory(
         case.comfort.decel,
         model.params.fuel.density,
     )
-    infeasible = statuses.count("infeasible")
+    infeasible = statuses.count(INFEASIBLE)
     message = f"{label} trajectory of {case.duration} s; the vehicle cannot deliver it at {infeasible} of {n} samples"
-    return ClosedLoopResult(name, full, metrics, True, "finished", message)
+    return ClosedLoopResult(name, full, metrics, True, "finished", message, kind=ResultKind.COSTED_TRAJECTORY)

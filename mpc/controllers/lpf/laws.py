@@ -1,14 +1,14 @@
-"""The LPF baseline: SUMO's first-order-lag cruise control (``CC`` model), per SPEC §6.
+"""The LPF baseline: SUMO's first-order-lag cruise control (``CC`` model), see docs/lpf_sumo.md.
 
 A pure *kinematic* reference model: it knows no vehicle forces, mass, grade or wind, only
 a speed, a lagged acceleration and their limits. Two flavours share one simulation loop:
 
 * :class:`SumoCC`: what SUMO 1.28 actually does with ``carFollowModel="CC"`` and the
-  cruise controller switched on (SPEC §6 steps 1-5), in both speed-mode variants
+  cruise controller switched on (steps 1-5 of docs/lpf_sumo.md), in both speed-mode variants
   (SUMO's default speed checks, or ``setSpeedMode(id, 0)``), with presets for SUMO's
   passenger and truck vTypes; one step is :func:`sumo_cc_step`. It is verified against a
   running SUMO 1.28 (``tests/test_sumo_lpf.py``, through :mod:`speedmpc.mpc.sumo.native`) to within
-  1e-9 m/s; three details where SUMO differs from SPEC §6's wording are in
+  1e-9 m/s; three details where SUMO differs from the wording of its documentation are in
   :func:`sumo_cc_step`.
 * :class:`ThesisLPF`: the thesis's LPF (§3.3, eqs. 27-30) with its parameter set
   (Δt = 0.1 s, γ = 0.3 s, k = 1, car [-7.5, 2.9] m/s², truck [-4, 1.3] m/s²); one step is
@@ -22,7 +22,7 @@ the desired speed ``desired[k]``, and produces the acceleration ``a[k]`` applied
 step and ``v[k+1] = max(0, v[k] + a[k]·dt)``. In the thesis's notation (eqs. 28 and 30)
 ``a[k]`` is its ``a[n]`` and ``v[k+1]`` its ``v[n]`` with ``n = k + 1``.
 
-Relation to SUMO's timing (SPEC §6). :func:`simulate_lpf` simulates from the first
+Relation to SUMO's timing (docs/lpf_sumo.md). :func:`simulate_lpf` simulates from the first
 *controlled* step, i.e. ``k = 0`` is the first step in which the CC law acts and the vehicle
 may move. In SUMO:
 
@@ -50,6 +50,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from speedmpc.models.checks import is_real, require, require_flag, require_positive
 from speedmpc.models.constants import KMH
 
 PASSENGER_MAX_SPEED = 200.0 * KMH
@@ -65,17 +66,12 @@ SUMO_NUMERICAL_EPS = 0.001
 """SUMO's ``NUMERICAL_EPS`` [m/s]: the floor of a CC vehicle's requested speed (see :func:`sumo_cc_step`)."""
 
 
-def _is_number(value) -> bool:
-    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
-
-
 def _check(owner: str, name: str, value, ok: bool, allowed: str) -> None:
-    if not (_is_number(value) and not math.isnan(value) and ok):
-        raise ValueError(f"{owner}: {name} = {value!r}: {allowed}")
+    require(owner, name, value, is_real(value) and not math.isnan(value) and ok, allowed)
 
 
 def _positive(owner: str, name: str, value, unit: str) -> None:
-    _check(owner, name, value, _is_number(value) and 0 < value < math.inf, f"must be a positive finite number [{unit}]")
+    require_positive(owner, name, value, f"must be a positive finite number [{unit}]")
 
 
 def _clamp(x: float, low: float, high: float) -> float:
@@ -84,7 +80,7 @@ def _clamp(x: float, low: float, high: float) -> float:
 
 @dataclass(frozen=True)
 class SumoCC:
-    """Settings of SUMO's cruise control with its first-order-lag engine (SPEC §6).
+    """Settings of SUMO's cruise control with its first-order-lag engine (docs/lpf_sumo.md).
 
     Defaults are SUMO 1.28's (``MSCFModel_CC`` and the passenger vType); use
     :meth:`passenger` or :meth:`truck` for the vClass presets. Every field is validated;
@@ -130,7 +126,7 @@ class SumoCC:
             owner,
             "tau_engine",
             self.tau_engine,
-            _is_number(self.tau_engine) and 0 <= self.tau_engine < math.inf,
+            is_real(self.tau_engine) and 0 <= self.tau_engine < math.inf,
             "must be a finite number of seconds >= 0",
         )
         _check(owner, "u_min", self.u_min, True, "must be a number [m/s²]")
@@ -138,11 +134,10 @@ class SumoCC:
             owner,
             "u_max",
             self.u_max,
-            _is_number(self.u_max) and _is_number(self.u_min) and self.u_max > self.u_min,
+            is_real(self.u_max) and is_real(self.u_min) and self.u_max > self.u_min,
             f"must be a number [m/s²] greater than u_min = {self.u_min!r}",
         )
-        if not isinstance(self.speed_checks, (bool, np.bool_)):
-            raise ValueError(f"{owner}: speed_checks = {self.speed_checks!r}: must be True or False")
+        require_flag(owner, "speed_checks", self.speed_checks, "must be True or False")
         _positive(owner, "vtype_max_speed", self.vtype_max_speed, "m/s")
         _positive(owner, "lane_speed_limit", self.lane_speed_limit, "m/s")
 
@@ -206,7 +201,7 @@ class ThesisLPF:
             owner,
             "gamma",
             self.gamma,
-            _is_number(self.gamma) and 0 <= self.gamma < math.inf,
+            is_real(self.gamma) and 0 <= self.gamma < math.inf,
             "must be a finite number of seconds >= 0",
         )
         _positive(owner, "k", self.k, "1/s")
@@ -214,14 +209,14 @@ class ThesisLPF:
             owner,
             "a_min",
             self.a_min,
-            _is_number(self.a_min) and -math.inf < self.a_min < 0,
+            is_real(self.a_min) and -math.inf < self.a_min < 0,
             "must be a finite negative number [m/s²]",
         )
         _check(
             owner,
             "a_max",
             self.a_max,
-            _is_number(self.a_max) and 0 < self.a_max < math.inf,
+            is_real(self.a_max) and 0 < self.a_max < math.inf,
             "must be a finite positive number [m/s²]",
         )
 
@@ -246,9 +241,9 @@ class ThesisLPF:
 
 
 def sumo_cc_step(settings: SumoCC, v: float, a_prev: float, desired: float, lane_max: float) -> tuple[float, float]:
-    """One step of SUMO's CC with the first-order-lag engine, SPEC §6 steps 1-5 as SUMO 1.28 runs them.
+    """One step of SUMO's CC with the first-order-lag engine, steps 1-5 of docs/lpf_sumo.md as SUMO 1.28 runs them.
 
-    Three details differ from SPEC §6's wording; each was found by running SUMO 1.28 side by
+    Three details differ from the wording of SUMO's documentation; each was found by running SUMO 1.28 side by
     side (``tests/test_sumo_lpf.py``) and traced in SUMO's source:
 
     * the requested speed is floored at :data:`SUMO_NUMERICAL_EPS` (0.001 m/s) before the
@@ -258,7 +253,7 @@ def sumo_cc_step(settings: SumoCC, v: float, a_prev: float, desired: float, lane
       them ``laneMaxV = 0`` brings it to rest;
     * the vType's ``maxSpeed`` does not cap the speed: it acts only through
       ``MSCFModel::maxNextSpeed``, which ``MSCFModel_CC`` overrides with ``v + accel·dt``
-      (SPEC §6 step 2 says ``min(laneMaxV, maxSpeed)``; SUMO 1.28 drives a CC vehicle with
+      (a cap ``min(laneMaxV, maxSpeed)`` would hold it there; SUMO 1.28 drives a CC vehicle with
       ``maxSpeed = 20`` at a desired 25 m/s);
     * the lag's state is the acceleration SUMO reports, ``(v_{k+1} - v_k)/dt``
       (``FirstOrderLagModel::getRealAcceleration`` is given ``veh->getAcceleration()``), which
@@ -287,20 +282,20 @@ def sumo_cc_step(settings: SumoCC, v: float, a_prev: float, desired: float, lane
     """
     s = settings
     dt = s.dt
-    # SPEC §6 step 1: CC law, u_cc = min(ccAccel, max(-ccDecel, -kp (v - ccDesiredSpeed))).
+    # Step 1 (docs/lpf_sumo.md): CC law, u_cc = min(ccAccel, max(-ccDecel, -kp (v - ccDesiredSpeed))).
     u_cc = min(s.cc_accel, max(-s.cc_decel, -s.kp * (v - desired)))
-    # SPEC §6 step 2: requested speed v + dt·u_cc (the CC's _v floors it at 0, planMoveInternal
+    # Step 2: requested speed v + dt·u_cc (the CC's _v floors it at 0, planMoveInternal
     # at NUMERICAL_EPS), capped by v + accel·dt (the CC's maxNextSpeed) and, with speed checks
     # (SUMO's default speed mode), by max(laneMaxV, max(0, v - decel·dt)).
     v_req = min(max(SUMO_NUMERICAL_EPS, max(0.0, v + dt * u_cc)), v + s.accel * dt)
     if s.speed_checks:
         v_req = min(v_req, max(lane_max, max(0.0, v - s.decel * dt)))
-    # SPEC §6 step 3: controller acceleration u = (v_req - v)/dt, clipped to [uMin, uMax].
+    # Step 3: controller acceleration u = (v_req - v)/dt, clipped to [uMin, uMax].
     u = _clamp((v_req - v) / dt, s.u_min, s.u_max)
-    # SPEC §6 step 4: first-order lag, a_k = clamp(α u + (1-α) a_{k-1}, -decel, accel).
+    # Step 4: first-order lag, a_k = clamp(α u + (1-α) a_{k-1}, -decel, accel).
     alpha = s.alpha
     a = _clamp(alpha * u + (1.0 - alpha) * a_prev, -s.decel, s.accel)
-    # SPEC §6 step 5: v_{k+1} = max(0, v_k + a_k dt); SUMO then reports (v_{k+1} - v_k)/dt.
+    # Step 5: v_{k+1} = max(0, v_k + a_k dt); SUMO then reports (v_{k+1} - v_k)/dt.
     v_next = max(0.0, v + a * dt)
     return v_next, (v_next - v) / dt
 
@@ -393,7 +388,7 @@ class LpfResult:
 def _desired_function(desired_speed) -> Callable[[float], float]:
     if callable(desired_speed):
         return desired_speed
-    if _is_number(desired_speed):
+    if is_real(desired_speed):
         constant = float(desired_speed)
         return lambda t: constant
     raise ValueError(
@@ -452,17 +447,17 @@ def simulate_lpf(
         "simulate_lpf",
         "duration",
         duration,
-        _is_number(duration) and 0 < duration < math.inf,
+        is_real(duration) and 0 < duration < math.inf,
         "must be a positive finite number of seconds",
     )
     _check(
         "simulate_lpf",
         "speed0",
         speed0,
-        _is_number(speed0) and 0 <= speed0 < math.inf,
+        is_real(speed0) and 0 <= speed0 < math.inf,
         "must be a finite speed >= 0 [m/s]",
     )
-    _check("simulate_lpf", "accel0", accel0, _is_number(accel0) and math.isfinite(accel0), "must be finite [m/s²]")
+    _check("simulate_lpf", "accel0", accel0, is_real(accel0) and math.isfinite(accel0), "must be finite [m/s²]")
     desired_fn = _desired_function(desired_speed)
     dt = settings.dt
     n = int(math.ceil(duration / dt - 1e-9))
@@ -477,7 +472,7 @@ def simulate_lpf(
     lane_max = settings.lane_speed_limit if is_sumo else math.nan
     for k in range(n):
         d = desired_fn(float(t[k]), float(pos[k])) if by_position else desired_fn(float(t[k]))
-        if not (_is_number(d) and math.isfinite(d) and d >= 0):
+        if not (is_real(d) and math.isfinite(d) and d >= 0):
             raise ValueError(
                 f"simulate_lpf: desired_speed at t = {t[k]:.3f} s is {d!r}: must be a finite speed >= 0 [m/s]"
             )

@@ -43,8 +43,16 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from speedmpc.models.checks import (
+    require,
+    require_choice,
+    require_flag,
+    require_integer,
+    require_nonnegative,
+    require_positive,
+)
 from speedmpc.models.dynamics import VehicleModel
-from speedmpc.mpc.controllers.base import Command, Controller, Observation
+from speedmpc.mpc.controllers.base import OK, Command, Controller, Fallback, Observation
 from speedmpc.mpc.controllers.pi.controller import PIController, PISettings
 from speedmpc.scenarios.case import ComfortLimits
 
@@ -117,26 +125,17 @@ class MPCSettings:
     """Dual-infeasibility tolerance of the SQP (its Gauss-Newton steps converge linearly)."""
 
     def __post_init__(self):
+        owner = "MPCSettings"
         for name in ("sample_time", "w_speed", "tolerance", "dual_tolerance"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
-                raise ValueError(f"MPCSettings: {name} = {value!r}: must be a positive number")
+            require_positive(owner, name, getattr(self, name))
         for name in ("w_rate", "w_brake", "w_overlap", "w_fuel", "w_slack"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not (isinstance(value, (int, float)) and value >= 0 and math.isfinite(value)):
-                raise ValueError(f"MPCSettings: {name} = {value!r}: must be a number >= 0")
+            require_nonnegative(owner, name, getattr(self, name))
         for name in ("horizon", "substeps", "max_iter", "qp_max_iter", "rti_iterations", "line_search_iterations"):
-            value = getattr(self, name)
-            low = 0 if name == "line_search_iterations" else 1
-            if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                raise ValueError(f"MPCSettings: {name} = {value!r}: must be an integer >= {low}")
+            require_integer(owner, name, getattr(self, name), 0 if name == "line_search_iterations" else 1)
         for name in ("speed_limit", "grade_preview", "shape_reference"):
-            if not isinstance(getattr(self, name), bool):
-                raise ValueError(f"MPCSettings: {name} = {getattr(self, name)!r}: must be true or false")
-        if not isinstance(self.comfort, ComfortLimits):
-            raise ValueError(f"MPCSettings: comfort = {self.comfort!r}: must be a ComfortLimits")
-        if self.solver not in SOLVERS:
-            raise ValueError(f"MPCSettings: solver = {self.solver!r}: must be one of {list(SOLVERS)}")
+            require_flag(owner, name, getattr(self, name))
+        require(owner, "comfort", self.comfort, isinstance(self.comfort, ComfortLimits), "must be a ComfortLimits")
+        require_choice(owner, "solver", self.solver, SOLVERS)
 
 
 @dataclass
@@ -541,14 +540,14 @@ class MPCController(Controller):
             self.last, self.plan_age = solution, 0
             self.fallback_pi.integral = 0.0
             throttle, brake = np.clip(solution.inputs[:, 0], 0.0, 1.0)
-            return Command(float(throttle), float(brake), "ok", elapsed, solution.iterations, "")
+            return Command(float(throttle), float(brake), OK, elapsed, solution.iterations)
         self.failures += 1
         status = "invalid_input" if solution is None else solution.status
         iterations = 0 if solution is None else solution.iterations
         self.plan_age += 1
         if self.last is not None and self.last.success and self.plan_age < self.settings.horizon:
             throttle, brake = np.clip(self.last.inputs[:, self.plan_age], 0.0, 1.0)
-            return Command(float(throttle), float(brake), status, elapsed, iterations, "shifted_plan")
+            return Command(float(throttle), float(brake), status, elapsed, iterations, Fallback.SHIFTED_PLAN)
         self.last = None
         pi = self.fallback_pi.step(observation)
-        return Command(pi.throttle, pi.brake, status, time.perf_counter() - start, iterations, "pi")
+        return Command(pi.throttle, pi.brake, status, time.perf_counter() - start, iterations, Fallback.PI)

@@ -12,14 +12,14 @@ tracking time ``Tt``) or conditional integration; ``"none"`` is there for compar
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
+from speedmpc.models.checks import is_real, require, require_choice, require_flag, require_positive
 from speedmpc.models.dynamics import VehicleModel
-from speedmpc.mpc.controllers.base import Command, Controller, Observation
+from speedmpc.mpc.controllers.base import OK, Command, Controller, Observation
 from speedmpc.scenarios.case import ComfortLimits
 
 ANTI_WINDUP = ("back_calculation", "conditional", "none")
@@ -52,18 +52,14 @@ class PISettings:
     saturation for the anti-windup."""
 
     def __post_init__(self):
+        owner = "PISettings"
         for name in ("kp", "ti", "sample_time"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
-                raise ValueError(f"PISettings: {name} = {value!r}: must be a positive number")
+            require_positive(owner, name, getattr(self, name))
         for name in ("feedforward", "gain_schedule"):
-            if not isinstance(getattr(self, name), bool):
-                raise ValueError(f"PISettings: {name} = {getattr(self, name)!r}: must be true or false")
-        if self.anti_windup not in ANTI_WINDUP:
-            raise ValueError(f"PISettings: anti_windup = {self.anti_windup!r}: must be one of {list(ANTI_WINDUP)}")
+            require_flag(owner, name, getattr(self, name))
+        require_choice(owner, "anti_windup", self.anti_windup, ANTI_WINDUP)
         tt = self.tracking_time
-        if tt is not None and (isinstance(tt, bool) or not isinstance(tt, (int, float)) or not tt > 0):
-            raise ValueError(f"PISettings: tracking_time = {self.tracking_time!r}: must be a positive number or None")
+        require(owner, "tracking_time", tt, tt is None or (is_real(tt) and tt > 0), "must be a positive number or None")
 
 
 class ForceMap:
@@ -156,4 +152,4 @@ class PIController(Controller):
                 self.integral += s.sample_time * gain * error
         else:
             self.integral += s.sample_time * gain * error
-        return Command(throttle, brake, "ok", time.perf_counter() - start, 0, "")
+        return Command(throttle, brake, OK, time.perf_counter() - start)

@@ -19,6 +19,7 @@ import casadi as ca
 import control
 import numpy as np
 
+from speedmpc.models.checks import is_finite_real, require, require_positive
 from speedmpc.models.dynamics import VehicleModel
 from speedmpc.models.trim import OperatingPoint, cruise_point
 from speedmpc.mpc.controllers.pi.controller import ForceMap, PISettings
@@ -85,11 +86,9 @@ def tune_pi(
     ValueError
         If no PI reaches the phase margin at that crossover.
     """
-    if not (crossover > 0 and 0 < phase_margin < 90):
-        raise ValueError(
-            f"tune_pi: crossover = {crossover!r} must be > 0 and phase_margin = {phase_margin!r} "
-            "must lie in (0, 90) degrees"
-        )
+    require_positive("tune_pi", "crossover", crossover, "must be a positive number [rad/s]")
+    ok = is_finite_real(phase_margin) and 0 < phase_margin < 90
+    require("tune_pi", "phase_margin", phase_margin, ok, "must lie in (0, 90) degrees")
     op = cruise_point(model, speed, grade=grade)
     f0, f1, m_eff = ForceMap(model).force_range(speed, op.gear)
     plant = linearise(model, op) * (1.0 / (f1 - f0))  # wheel-force request -> throttle -> speed
