@@ -3,10 +3,11 @@ PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
-# Extras installed into .venv: the test suite uses SUMO, Dask and do-mpc ('bench', also for make bench).
-EXTRAS ?= test,sumo,dask,bench
+# Extras installed into .venv: the test suite uses SUMO, Dask and do-mpc ('bench', also for make bench);
+# 'docs' builds the documentation (make docs).
+EXTRAS ?= test,sumo,dask,bench,docs
 
-.PHONY: demo test validate bench clean
+.PHONY: demo test validate bench docs clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -28,6 +29,10 @@ validate: $(STAMP)
 ## bench: benchmarks against peers, measured in one run
 bench: $(STAMP)
 	$(VENV)/bin/speedmpc bench
+
+## docs: the user documentation and API reference, HTML in build/docs (warnings are errors)
+docs: $(STAMP)
+	$(PY) -m sphinx -W --keep-going -b html docs build/docs
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

@@ -162,55 +162,153 @@ def _number(value, digits=3) -> str:
     return f"{value:.{digits}g}"
 
 
-def markdown(report: dict) -> str:
-    """``bench.md``: what was measured, how, the tables, the goals and the machine."""
-    m = report["machine"]
+def _measured(row: dict | None) -> bool:
+    """Whether an MPC variant row holds measurements (not absent, not skipped)."""
+    return bool(row) and "median_ms" in row
+
+
+def _mpc_benchmarks(report: dict) -> list[tuple[str, dict]]:
+    return [(key, bench) for key, bench in report["benchmarks"].items() if key.startswith("mpc_step")]
+
+
+def _plant_benchmarks(report: dict) -> list[tuple[str, dict]]:
+    return [(key, bench) for key, bench in report["benchmarks"].items() if key.startswith("plant")]
+
+
+def _horizon(key: str) -> str:
+    return key.removeprefix("mpc_step_N")
+
+
+def _summary(report: dict) -> list[str]:
+    """The headline figures of this run, each read from the report."""
+    lines = ["## Summary", ""]
+    for key, bench in _mpc_benchmarks(report):
+        variants = bench["variants"]
+        base, c, sqp = variants.get("do_mpc"), variants.get("speedmpc_c"), variants.get("speedmpc_sqp")
+        parts = []
+        if _measured(c):
+            parts.append(f"generated C {_number(c['median_ms'])} ms median (p99 {_number(c['p99_ms'])} ms)")
+        if _measured(sqp):
+            parts.append(f"in-process SQP {_number(sqp['median_ms'])} ms")
+        if _measured(base):
+            parts.append(f"do-mpc {_number(base['median_ms'])} ms")
+        if not parts:
+            continue
+        text = f"- **MPC step, N = {_horizon(key)}**: " + ", ".join(parts)
+        if _measured(base) and (_measured(c) or _measured(sqp)):
+            ratios = [f"{_number(row['speedup_vs_do_mpc'])}x" for row in (c, sqp) if _measured(row)]
+            text += f"; {' and '.join(ratios)} do-mpc's median"
+        lines.append(text + ".")
+    plant = []
+    for key, bench in _plant_benchmarks(report):
+        rows = bench["variants"]
+        fastest = max((name for name in rows if name != "scipy" and rows[name].get("speedup_vs_scipy")),
+                      key=lambda name: rows[name]["speedup_vs_scipy"], default=None)
+        if fastest is not None:
+            plant.append(f"{fastest} {_number(rows[fastest]['speedup_vs_scipy'])}x scipy on the {key[6:]} run")
+    if plant:
+        lines.append(f"- **Plant simulation** at equal accuracy, fastest method: {'; '.join(plant)}.")
+    b = report["benchmarks"]["batch"]
+    lines.append(f"- **Batch**: {b['vehicle_s_per_wall_s']:.3g} vehicle-s per wall-s on {b['threads']} threads "
+                 f"({b['vehicle_s_per_wall_s_per_core']:.3g} per core).")
+    measured = [row for row in report["goals"] if row["met"] is not None]
+    met = sum(1 for row in measured if row["met"])
+    lines += [f"- **Goals**: {met} of {len(measured)} measured goals met in this run (see Goals at the end).", ""]
+    return lines
+
+
+def _method(report: dict) -> list[str]:
+    """How the run is made: one process, one machine, what the files hold."""
     lines = [
-        "# Benchmarks against peers",
+        "## How the benchmarks are run",
         "",
-        f"Measured in one run ({report['mode']} mode, {report['wall_s']:.0f} s) on {m['cpu']}, {m['cores']} cores, "
-        f"{m['system']}; Python {m['python']}, CasADi {m['casadi']}, do-mpc {m['do-mpc']}, NumPy {m['numpy']}, "
-        f"SciPy {m['scipy']}. Written by `speedmpc bench`; the figures below are the ones in `bench.json`.",
+        "`speedmpc bench` (what `make bench` runs) measures the three benchmarks below one after another in one "
+        "process on one machine, and writes `bench.json` (per benchmark and variant the median, p99 and largest "
+        "wall time, the speed-up, failed solves, agreement, and the machine: CPU, cores, package versions) and this "
+        "file, which is generated from `bench.json` alone (`speedmpc.benchmarks.harness.markdown`), so it can be "
+        "rewritten from a committed `bench.json` without measuring again. `--quick` is a short run for "
+        "development. do-mpc is the `bench` extra (`pip install -e '.[bench]'`); without it a full run stops with "
+        "that hint and `--quick` skips it with the reason.",
         "",
-        "## 1. MPC step time",
+        "Every figure is a wall time on this machine, and every speed-up is a ratio of medians measured in the same "
+        "run. A machine's speed can drift between runs and within one, and compiled code and Python-bound peers do "
+        "not slow down alike; ratios from one run are therefore the figures to compare, absolute times from "
+        "different runs less so. For that reason the baseline of the MPC benchmark is replayed twice, first and "
+        "last, and both passes are pooled.",
+    ]
+    drifts = []
+    for key, bench in _mpc_benchmarks(report):
+        passes = bench["variants"].get("do_mpc", {}).get("median_ms_passes")
+        if passes:
+            first, second = passes
+            drifts.append(f"{100 * abs(first - second) / min(first, second):.0f} % at N = {_horizon(key)}")
+    if drifts:
+        lines[-1] += f" In this run do-mpc's two passes differ in median by {' and '.join(drifts)}."
+    lines += [
         "",
-        "The car speed-tracking problem of `mpc/nmpc.py` (default `MPCSettings`: Ts = 0.2 s, RK4 multiple "
-        "shooting, tracking, input-rate, brake and throttle-brake-overlap terms, soft comfort acceleration, "
-        "deceleration and jerk limits as exterior quadratic penalties, speed >= 0 and inputs in [0, 1]) on a "
-        "closed loop of reference steps (80 -> 100 -> 70 -> 90 km/h, flat road). The speedmpc IPOPT controller "
-        "drives the plant once and every observation it saw is recorded; every variant is then fed that same "
-        "observation sequence (open-loop replay), so all solve the same problems. A variant agrees if its applied "
-        f"throttle and brake are within {COMMAND_TOLERANCE:g} (of full scale) of the recorded ones at every step "
-        "where neither failed. Times are wall times per step.",
-        "",
-        "- **speedmpc variants**: the time of `MPCController.step` (reference shaping, parameters, warm start, "
-        "solve, status and bound checks). IPOPT: exact Hessian, tol 1e-6, warm start. SQP: Gauss-Newton "
-        "`sqpmethod` + `qrqp`, up to 8 line-search trials per iteration, iterated until the KKT residuals "
-        "meet primal 1e-6 and dual 1e-4 (at most 100 iterations). RTI: the same iterations capped at 3 per "
-        "sample, never waits for convergence.",
-        "- **do-mpc**: a `discrete` do-mpc model whose right-hand side is the OCP's own one-step map (the same "
-        "CasADi RK4 function), the same parameters per solve (shaped reference, preview, engaged gear, "
-        "shift-schedule throttle), the same cost terms and weights and the same bounds. Differences: do-mpc's "
-        "stage cost sees only a stage's start state, so the accelerations of the two previous intervals are two "
-        "extra states and the comfort terms are switched per stage by time-varying parameters (same optimum, "
-        "2 more states per stage); IPOPT runs with do-mpc's defaults (MUMPS, tol 1e-8, no `expand`, warm "
-        "start from its previous solution) with output silenced; only `make_step` is timed (filling its "
-        "parameters is not). It is replayed twice, first and after all other variants, and its statistics "
-        "pool both passes, so that a drift of the machine's speed during the run shows and is shared.",
-        "- **speedmpc_sqp_mx**: the SQP controller on the MX form of the OCP, the form the C export is "
-        "generated from. **speedmpc_c**: that controller exported as C (`speedmpc export-c`), built with gcc "
-        "-O2 -fno-math-errno -fno-semantic-interposition (the export's Makefile) and fed the same observations "
-        "by the export's `speedmpc_replay`, which times every "
-        "`speedmpc_step` call in C; its commands are also compared with speedmpc_sqp_mx (`twin` columns). "
-        "The C step has no PI fallback: a step that returns no command counts as failed.",
-        "- A failed solve is counted per variant. speedmpc then applies its counted fallback; do-mpc applies "
-        "IPOPT's last iterate regardless (counted here). Steps where either the variant or the reference failed "
-        "are left out of the agreement check (`compared_steps`).",
+        "An MPC variant is a callable `variant(problem) -> VariantRun` (per-step wall times, applied commands, "
+        "failed solves), added with `speedmpc.benchmarks.mpc_step.register_variant`; it is then replayed and "
+        "checked like the others.",
         "",
     ]
-    for key, bench in report["benchmarks"].items():
-        if not key.startswith("mpc_step"):
-            continue
+    return lines
+
+
+def _mpc_section(report: dict) -> list[str]:
+    lines = [
+        "## 1. MPC step time",
+        "",
+        "The car speed-tracking problem of `mpc/controllers/nmpc/controller.py` (default `MPCSettings`: Ts = 0.2 s, "
+        "RK4 multiple shooting, tracking, input-rate, brake and throttle-brake-overlap terms, soft comfort "
+        "acceleration, deceleration and jerk limits as exterior quadratic penalties, speed >= 0 and inputs in "
+        "[0, 1]) on a closed loop of reference steps (80 -> 100 -> 70 -> 90 km/h, flat road), at each horizon N.",
+        "",
+        "**Replayed observations.** The speedmpc IPOPT controller drives the plant once and every observation it "
+        "saw is recorded; every variant is then fed that same observation sequence (open-loop replay), so all solve "
+        "the same problems, whatever their own commands would have done to the vehicle. A variant agrees if its "
+        f"applied throttle and brake are within {COMMAND_TOLERANCE:g} (of full scale) of the recorded ones at every "
+        "step where neither failed. Times are wall times per step.",
+        "",
+        "**Identical for speedmpc and do-mpc**: the one-step map (do-mpc gets a `discrete` model whose right-hand "
+        "side is the OCP's own CasADi RK4 function of the smooth-gear model anchored at the engaged gear), the "
+        "horizon, the parameters of each solve (shaped reference, grade and wind preview, payload, engaged gear, "
+        "shift-schedule throttle), every cost term and weight, the bounds, the observations and the agreement test. "
+        "Because do-mpc evaluates the same model functions, any cheaper model evaluation speeds it up as well.",
+        "",
+        "**Different**: (1) formulation: do-mpc's stage cost sees only a stage's start state, so the accelerations "
+        "of the two previous intervals are two extra states and the comfort terms are switched per stage by "
+        "time-varying parameters; the last speed error is its terminal cost and the input-rate penalty its "
+        "`rterm` (same optimum, 2 more states per stage). (2) Solver: do-mpc runs IPOPT with its defaults (MUMPS, "
+        "tol 1e-8, no `expand`, warm start from its previous solution), output silenced. (3) What is timed: for "
+        "do-mpc only `make_step` (filling its parameters is not timed); for speedmpc the whole "
+        "`MPCController.step` (reference shaping, parameters, warm start, solve, status and bound checks), which "
+        "counts against speedmpc. (4) Failures: speedmpc applies its counted fallback; do-mpc applies IPOPT's last "
+        "iterate regardless (counted here as failed). Steps where either the variant or the reference failed are "
+        "left out of the agreement check (`compared steps`).",
+        "",
+        "The variants:",
+        "",
+        "- **speedmpc_ipopt**: exact Hessian, tol 1e-6, warm start; the reference whose closed loop is recorded.",
+        "- **speedmpc_sqp**: Gauss-Newton `sqpmethod` + `qrqp`, up to 8 line-search trials per iteration, iterated "
+        "until the KKT residuals meet primal 1e-6 and dual 1e-4 (at most 100 iterations).",
+        "- **speedmpc_rti**: the same iterations capped at 3 per sample; it never waits for convergence.",
+        "- **speedmpc_sqp_mx**: the SQP controller on the MX form of the OCP, the form the C export is generated "
+        "from.",
+        "- **speedmpc_c**: that controller exported as C (`speedmpc export-c`), built with gcc -O2 -fno-math-errno "
+        "-fno-semantic-interposition (the export's Makefile) and fed the same observations by the export's "
+        "`speedmpc_replay`, which times every `speedmpc_step` call in C on one workspace, so warm starts carry "
+        "over as in a controller; its commands are also compared with speedmpc_sqp_mx (its twin). The C step has "
+        "no PI fallback: a step that returns no command counts as failed.",
+        "- **do_mpc**: as above, replayed twice (first and after all other variants), both passes pooled.",
+        "",
+        "How to read the tables: for the SQP variants (in Python and in C) the median is a step during steady "
+        "tracking, where the warm-started SQP converges in one iteration plus one KKT test; their p99 and largest "
+        "times come from the samples after a reference step, where the SQP needs several iterations, each about as "
+        "costly as a median step. RTI caps that number, so its time is bounded, but its commands then differ from "
+        "the converged ones.",
+        "",
+    ]
+    for _key, bench in _mpc_benchmarks(report):
         lines += [f"### {bench['benchmark']}", "",
                   "| variant | median ms | p99 ms | max ms | speed-up vs do-mpc | failed solves | compared steps "
                   "| max command diff | p99 command diff | agrees |",
@@ -238,32 +336,60 @@ def markdown(report: dict) -> str:
                     f"{second:.3g} ms (the table pools both passes); same commands in both: "
                     f"{_number(row['same_commands_both_passes'])}."
                 )
+        lines += _mpc_reading(bench)
         lines.append("")
-    lines += [
+    return lines
+
+
+def _mpc_reading(bench: dict) -> list[str]:
+    """Sentences on one horizon's table, each computed from its rows."""
+    variants = bench["variants"]
+    notes = []
+    spread = [f"{name} {row['p99_ms'] / row['median_ms']:.3g}x" for name, row in variants.items()
+              if _measured(row) and row["median_ms"] > 0]
+    if spread:
+        notes.append(f"p99 over median: {', '.join(spread)}.")
+    disagree = [name for name, row in variants.items() if _measured(row) and not row["agrees"]]
+    if disagree:
+        details = [f"{name} (largest difference {_number(variants[name]['max_command_difference'])}, "
+                   f"{variants[name]['failed_solves']} failed or rejected steps)" for name in disagree]
+        notes.append(f"Not within the {bench['command_tolerance']:g} agreement tolerance: {', '.join(details)}.")
+    agree = [name for name, row in variants.items() if _measured(row) and row["agrees"]]
+    if agree:
+        notes.append(f"Within it: {', '.join(agree)}.")
+    return ["", " ".join(notes)] if notes else []
+
+
+def _plant_section(report: dict) -> list[str]:
+    lines = [
         "## 2. Plant simulation vs scipy",
         "",
         "`speedmpc.models.simulate.simulate` on the production car (dt = 0.01 s, discrete gears), the same chunked "
-        "driver "
-        "for every method: many steps per integrator call with the gear held, the gearbox replayed over the states "
-        "in Python, a new call from the first step where it shifts. `rk` (CasADi RK4, substeps per step) takes a "
-        "chunk in one call of a `mapaccum`; the adaptive methods restart where the inputs change, with one call "
-        "per run of steps with unchanged inputs and gear: `cvodes` (CasADi CVODES) with the step grid as output "
-        "grid, `scipy` (`solve_ivp` DOP853 on the same CasADi right-hand side) with `t_eval` on the step grid. "
-        "Accuracy: largest speed error against DOP853 at "
+        "driver for every method: many steps per integrator call with the gear held, the gearbox replayed over the "
+        "states in Python, a new call from the first step where it shifts. `rk` (CasADi RK4, substeps per step) "
+        "takes a chunk in one call of a `mapaccum`; the adaptive methods restart where the inputs change, with one "
+        "call per run of steps with unchanged inputs and gear: `cvodes` (CasADi CVODES) with the step grid as "
+        "output grid, `scipy` (`solve_ivp` DOP853 on the same CasADi right-hand side) with `t_eval` on the step "
+        "grid. `rk_compiled` is `rk` with its steps and outputs compiled to C by the system compiler (cached on "
+        "disk).",
+        "",
+        "**Equal accuracy.** The accuracy of a run is its largest speed error against DOP853 at rtol = atol = "
         "1e-13 with the same gear sequence; each method is timed at its loosest setting meeting "
-        f"{report['config']['plant_target']:g} m/s. The drive cycle replays open loop the throttle and brake a PI "
-        "controller applied in closed loop over the NEDC repeated to the run's length. `rk_compiled` is `rk` "
-        "with its steps and outputs compiled to C by the system compiler (cached on disk). Each method's first "
-        "run at its setting (the accuracy check, which also builds what later runs reuse, such as the compiled "
-        "library) is shown apart and not timed.",
+        f"{report['config']['plant_target']:g} m/s, so no method is timed at an accuracy the others do not reach. "
+        "Each method's first run at its setting (the accuracy check, which also builds what later runs reuse, such "
+        "as the compiled library) is shown apart and not timed. The full-throttle run goes from standstill to top "
+        "speed with constant inputs and few shifts, the case where a high-order adaptive method does best. The "
+        "drive cycle replays open loop the throttle and brake a PI controller applied in closed loop over the NEDC "
+        "repeated to the run's length; its inputs change every 0.2 s sample, so the adaptive methods restart often, "
+        "and they are Python functions of time evaluated at every step, the same for every method. RK4 must take "
+        "every 0.01 s plant step (the inputs and the gearbox act on it), while `solve_ivp` at its loosest passing "
+        "tolerance takes long steps between input changes.",
         "",
         "| run | method | setting | max speed error m/s | first run ms | median ms | p99 ms | max ms | runs "
         "| speed-up vs scipy |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for key, bench in report["benchmarks"].items():
-        if not key.startswith("plant"):
-            continue
+    for key, bench in _plant_benchmarks(report):
         label = f"{key[6:]} ({bench['simulated_s']:g} s, {bench['steps']} steps, {bench['gear_shifts']} shifts)"
         for name, row in bench["variants"].items():
             if row["median_s"] is None:
@@ -275,15 +401,22 @@ def markdown(report: dict) -> str:
                 f"{_number(row['p99_ms'], 4)} | {_number(row['max_ms'], 4)} | "
                 f"{row['runs']} | {_number(row['speedup_vs_scipy'])} |"
             )
+    return lines
+
+
+def _batch_section(report: dict) -> list[str]:
     b = report["benchmarks"]["batch"]
     c = b["check"]
-    lines += [
+    return [
         "",
         "## 3. Batch throughput",
         "",
         f"{b['benchmark']}: `ode_smooth` integrated by a CasADi RK4 `mapaccum` over the steps ({b['evaluation']}), "
         f"`Function.map` over the vehicles with `thread` parallelisation on {b['threads']} threads; payload 0-500 kg, "
-        "grade -3..+5 %, constant throttle 0.3-1, from rest.",
+        "grade -3..+5 %, constant throttle 0.3-1, from rest. Throughput is vehicle-seconds simulated per wall "
+        "second, and per core used. The batch is checked against a few of its vehicles re-simulated alone: the "
+        "same RK4 map called for one vehicle (must agree to rounding) and a tight CVODES integration of the same "
+        "right-hand side (the accuracy of the fixed step).",
         "",
         "| median ms | p99 ms | max ms | vehicle-s per wall-s | per core |",
         "|---|---|---|---|---|",
@@ -294,7 +427,20 @@ def markdown(report: dict) -> str:
         f"same RK4 map called for one vehicle {c['max_speed_difference_same_map_mps']:.2g} m/s; largest speed "
         f"error of the fixed step against CVODES at 1e-10 {c['max_speed_error_vs_cvodes_1e-10_mps']:.2g} m/s.",
         "",
+    ]
+
+
+def _goals_section(report: dict) -> list[str]:
+    lines = [
         "## Goals",
+        "",
+        f"The targets (`GOALS` in `speedmpc.benchmarks.harness`): the in-process SQP and RTI at least "
+        f"{GOALS['mpc_sqp_rti_vs_do_mpc']:g}x do-mpc's median step with agreeing commands; the generated C at least "
+        f"{GOALS['mpc_generated_c_vs_do_mpc']:g}x, agreeing, with a p99 within "
+        f"{GOALS['mpc_generated_c_p99_over_median']:g}x its own median; each plant method at least "
+        f"{GOALS['simulation_vs_scipy']:g}x scipy at equal accuracy; the batch at least "
+        f"{GOALS['batch_vehicle_s_per_wall_s_per_core']:.0e} vehicle-s per wall-s per core. Whether each is met is "
+        "computed from this run's figures.",
         "",
         "| goal | figure | met |",
         "|---|---|---|",
@@ -302,12 +448,44 @@ def markdown(report: dict) -> str:
     for row in report["goals"]:
         met = "not measured" if row["met"] is None else _number(row["met"])
         lines.append(f"| {row['goal']} | {_number(row['figure'])} | {met} |")
+    met = [row["goal"] for row in report["goals"] if row["met"]]
+    lines += ["", f"Met in this run: {'; '.join(met)}." if met else "No goal was met in this run."]
+    target = GOALS["mpc_sqp_rti_vs_do_mpc"]
+    fast_but_off = [f"{name} at N = {_horizon(key)} ({_number(row['speedup_vs_do_mpc'])}x)"
+                    for key, bench in _mpc_benchmarks(report)
+                    for name, row in bench["variants"].items()
+                    if name in ("speedmpc_sqp", "speedmpc_rti") and _measured(row) and not row["agrees"]
+                    and row.get("speedup_vs_do_mpc") is not None and row["speedup_vs_do_mpc"] >= target]
+    if fast_but_off:
+        lines += ["", f"Fast enough but not agreeing with the reference commands: {', '.join(fast_but_off)}."]
     lines.append("")
+    return lines
+
+
+def markdown(report: dict) -> str:
+    """``bench.md`` from a report (the content of ``bench.json``, as returned by :func:`run_all` or loaded
+    from the file): the headline, how each benchmark is made, what is identical and what differs, the
+    tables, and the goals with whether this run met them."""
+    m = report["machine"]
+    lines = [
+        "# Benchmarks against peers",
+        "",
+        f"Measured in one run ({report['mode']} mode, {report['wall_s']:.0f} s) on {m['cpu']}, {m['cores']} cores, "
+        f"{m['system']}; Python {m['python']}, CasADi {m['casadi']}, do-mpc {m['do-mpc']}, NumPy {m['numpy']}, "
+        f"SciPy {m['scipy']}. Written by `speedmpc bench`; the figures below are the ones in `bench.json`.",
+        "",
+    ]
+    lines += _summary(report)
+    lines += _method(report)
+    lines += _mpc_section(report)
+    lines += _plant_section(report)
+    lines += _batch_section(report)
+    lines += _goals_section(report)
     return "\n".join(lines)
 
 
 def write_report(report: dict, out: str | Path) -> list[Path]:
-    """Write ``bench.json`` and ``bench.md`` into ``out`` atomically; returns the paths."""
+    """Write ``bench.json`` and ``bench.md`` (:func:`markdown`) into ``out`` atomically; returns the paths."""
     out = Path(out)
     return [
         write_text(out / "bench.json", json.dumps(report, indent=2) + "\n"),
