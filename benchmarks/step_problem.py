@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from speedmpc.models.dynamics import VehicleModel
+from speedmpc.models.errors import SpeedmpcError
 from speedmpc.mpc.controllers.base import Observation
 from speedmpc.mpc.controllers.nmpc.controller import MPCSettings
 from speedmpc.mpc.controllers.pi.controller import PISettings
@@ -63,5 +64,5 @@ class VariantRun:
     note: str = ""
 
 
-class VariantUnavailable(RuntimeError):
+class VariantUnavailable(SpeedmpcError):
     """A variant cannot run on this machine (e.g. an optional package is missing); the message says why."""

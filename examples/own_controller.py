@@ -66,7 +66,7 @@ def main(argv=None):
         raw = {**scenario.raw, "duration": 20.0, "controllers": {"mpc": {"solver": "sqp", "horizon": 10}}}
         scenario = parse_scenario(raw, scenario.path)
     model = build_vehicle(scenario.vehicle)
-    case = scenario.driving_case()
+    case = scenario.case
     controllers = {"p_ff": FeedforwardP(model, scenario.sample_time), "mpc": build_controller(scenario, model, "mpc")}
     results = {name: run_closed_loop(model, controller, case) for name, controller in controllers.items()}
 

@@ -36,7 +36,8 @@ def main(argv=None):
         print(f"sumo_cosim: error: {exc}", file=sys.stderr)
         return 2
     agreement = cosim.agreement
-    paths = write_cosimulation(args.out, dataclasses.replace(scenario, duration=agreement["duration_s"]), cosim)
+    ran = dataclasses.replace(scenario, case=dataclasses.replace(scenario.case, duration=agreement["duration_s"]))
+    paths = write_cosimulation(args.out, ran, cosim)
     print((Path(args.out) / "summary.md").read_text(encoding="utf-8"))
     print(f"ego speed SUMO vs plant, largest difference: {agreement['ego_max_abs_dv_sumo_vs_plant_mps']:.2e} m/s")
     print(f"wrote {len(paths)} files to {args.out}")

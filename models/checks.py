@@ -21,6 +21,11 @@ def is_real(value) -> bool:
     return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
 
 
+def is_integer(value) -> bool:
+    """Whether ``value`` is a Python ``int`` (``bool`` is not an integer here)."""
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
 def is_finite_real(value) -> bool:
     """Whether ``value`` is a finite real number (see :func:`is_real`)."""
     if not is_real(value):
@@ -49,8 +54,7 @@ def require_nonnegative(owner: str, field: str, value, allowed: str = "must be a
 
 def require_integer(owner: str, field: str, value, low: int) -> None:
     """``value`` must be a Python ``int`` (not ``bool``) of at least ``low``."""
-    ok = isinstance(value, int) and not isinstance(value, bool) and value >= low
-    require(owner, field, value, ok, f"must be an integer >= {low}")
+    require(owner, field, value, is_integer(value) and value >= low, f"must be an integer >= {low}")
 
 
 def require_flag(owner: str, field: str, value, allowed: str = "must be true or false") -> None:

@@ -470,7 +470,9 @@ class Plant:
         start : int
             Index of the first step, at which ``x`` is.
         first_chunk : int
-            Steps of the first integrator call; the chunks double from there while the gear is held.
+            Steps of the first integrator call; the chunks double from there while the gear is
+            held, and after a change start again long enough to reach the first step at which the
+            gearbox may change next (at least :data:`FIRST_CHUNK`).
         power_of_two_chunks : bool
             Round the chunks of the virtual machine (not compiled) down to powers of two, so that
             few many-step functions are built; a caller whose chunks have few lengths anyway (a

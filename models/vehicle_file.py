@@ -22,6 +22,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from speedmpc.models.checks import is_finite_real, is_integer
 from speedmpc.models.constants import RPM
 from speedmpc.models.errors import VehicleFileError
 from speedmpc.models.files import bundled_names, bundled_or_given_path, read_toml
@@ -708,9 +709,8 @@ def _text(raw: dict, key: str, path) -> str:
 
 
 def _number(x) -> bool:
-    if isinstance(x, bool) or not isinstance(x, (int, float)):
-        return False
-    return abs(x) < 1e300 if isinstance(x, int) else math.isfinite(x)
+    """A finite number (an integer also below 1e300 in size)."""
+    return is_finite_real(x) and (not isinstance(x, int) or abs(x) < 1e300)
 
 
 def _entry(entry, spec: _Field, dotted: str, path) -> tuple[object, Provenance]:
@@ -745,7 +745,7 @@ def _entry(entry, spec: _Field, dotted: str, path) -> tuple[object, Provenance]:
             raise VehicleFileError(path, dotted, value, f"must be one of {list(spec.choices)}")
         converted = value
     elif spec.kind == "integer":
-        if not isinstance(value, int) or isinstance(value, bool):
+        if not is_integer(value):
             raise VehicleFileError(path, dotted, value, "must be an integer")
         converted = value
     elif spec.kind == "number":

@@ -1,7 +1,7 @@
 """What a run drives through: the reference, the road, the wind, the comfort limits, the preview.
 
 A :class:`DrivingCase` is the closed-loop description of a scenario
-(:meth:`speedmpc.scenarios.scenario.Scenario.driving_case`); at each sample it gives a
+(:attr:`speedmpc.scenarios.scenario.Scenario.case`); at each sample it gives a
 controller the :class:`Preview` of what lies ahead.
 """
 
@@ -68,14 +68,15 @@ class Preview:
 
 @dataclass(frozen=True)
 class DrivingCase:
-    """What a closed-loop run drives through.
+    """What a run drives through: duration, start, road, wind, payload, comfort limits and reference.
 
     Attributes
     ----------
     duration : float
         Simulated time [s].
-    speed_ref : Profile
-        Reference speed [m/s] over time [s], or over position [m] if ``ref_by_position``.
+    speed_ref : Profile or None
+        Reference speed [m/s] over time [s], or over position [m] if ``ref_by_position``;
+        ``None`` for open-loop runs (a closed loop needs one).
     grade : Profile
         Grade angle [rad] over position [m].
     wind : Profile
@@ -95,7 +96,7 @@ class DrivingCase:
     """
 
     duration: float
-    speed_ref: Profile
+    speed_ref: Profile | None
     grade: Profile = field(default_factory=lambda: Profile.constant(0.0))
     wind: Profile = field(default_factory=lambda: Profile.constant(0.0))
     payload: float = 0.0

@@ -42,6 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
+from speedmpc.models.checks import is_finite_real
 from speedmpc.models.constants import KMH
 from speedmpc.models.errors import VehicleFileError
 from speedmpc.models.files import bundled_names, bundled_or_given_path, looks_like_path, read_toml, resolve_reference
@@ -56,6 +57,11 @@ KINDS = ("closed_loop", "open_loop")
 REFERENCE_TYPES = ("speed_kmh", "steps", "ramps", "zones", "cycle")
 HEAVY_VEHICLE_MASS = 3500.0
 """Vehicles heavier than this [kg] get SUMO's truck comfort limits by default."""
+
+
+def is_heavy(vehicle: VehicleParams) -> bool:
+    """Whether a vehicle counts as a truck (default comfort limits, LPF and SUMO vType defaults)."""
+    return vehicle.body.mass > HEAVY_VEHICLE_MASS
 MAX_DURATION = 7 * 86400.0
 _ONE_REFERENCE = "one of the reference types"
 _SPEED_PAIRS = "time >= 0 s, strictly increasing; speed in [0, 300] km/h"
@@ -371,17 +377,9 @@ class Scenario:
     path: str
     vehicle: VehicleParams
     kind: str
-    duration: float
     sample_time: float
-    speed0: float
-    position0: float
-    payload: float
-    speed_ref: Profile | None
-    ref_by_position: bool
-    grade: Profile
-    wind: Profile
-    speed_limit: Profile | None
-    comfort: ComfortLimits
+    case: DrivingCase
+    """What the scenario drives through (its reference is ``None`` for an open-loop scenario)."""
     controllers: dict[str, dict]
     open_loop: OpenLoopRuns | None
     raw: dict = field(default_factory=dict, repr=False, compare=False)
@@ -389,22 +387,7 @@ class Scenario:
     @property
     def heavy(self) -> bool:
         """Whether the vehicle counts as a truck (for default comfort limits)."""
-        return self.vehicle.body.mass > HEAVY_VEHICLE_MASS
-
-    def driving_case(self) -> DrivingCase:
-        """The closed-loop case of this scenario (what every controller drives through)."""
-        return DrivingCase(
-            duration=self.duration,
-            speed_ref=self.speed_ref,
-            grade=self.grade,
-            wind=self.wind,
-            payload=self.payload,
-            speed0=self.speed0,
-            position0=self.position0,
-            comfort=self.comfort,
-            speed_limit=self.speed_limit,
-            ref_by_position=self.ref_by_position,
-        )
+        return is_heavy(self.vehicle)
 
 
 def bundled_scenario_names() -> list[str]:
@@ -458,7 +441,7 @@ class _Reader:
                 self.fail(dotted, None, "is required")
             return float(default)
         value = table[key]
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        if not is_finite_real(value):
             self.fail(dotted, value, "must be a finite number")
         if (value <= low if low_open else value < low) or value > high:
             bracket = "(" if low_open else "["
@@ -495,7 +478,7 @@ class _Reader:
             if (
                 not isinstance(pair, list)
                 or len(pair) != 2
-                or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in pair)
+                or not all(is_finite_real(x) for x in pair)
             ):
                 self.fail(f"{dotted}[{i}]", pair, f"must be a pair of finite numbers [{x_name}, {y_name}]")
             if pair[0] < x_low:
@@ -665,7 +648,7 @@ def parse_scenario(raw: dict, path: str | Path = "<memory>") -> Scenario:
         desired = math.nan if ranges else r.field(runs, "open_loop.lpf_desired_kmh") * KMH
         open_loop = OpenLoopRuns(throttle, ranges, desired)
 
-    heavy = vehicle.body.mass > HEAVY_VEHICLE_MASS
+    heavy = is_heavy(vehicle)
     comfort_table = r.table(raw, "comfort", table_keys(FIELDS, "comfort"))
     defaults = ComfortLimits.truck() if heavy else ComfortLimits.car()
     comfort = ComfortLimits(
@@ -686,17 +669,19 @@ def parse_scenario(raw: dict, path: str | Path = "<memory>") -> Scenario:
         path=str(path),
         vehicle=vehicle,
         kind=kind,
-        duration=duration,
         sample_time=sample_time,
-        speed0=speed0,
-        position0=position0,
-        payload=payload,
-        speed_ref=speed_ref,
-        ref_by_position=by_position,
-        grade=grade,
-        wind=wind,
-        speed_limit=speed_limit,
-        comfort=comfort,
+        case=DrivingCase(
+            duration=duration,
+            speed_ref=speed_ref,
+            grade=grade,
+            wind=wind,
+            payload=payload,
+            speed0=speed0,
+            comfort=comfort,
+            speed_limit=speed_limit,
+            ref_by_position=by_position,
+            position0=position0,
+        ),
         controllers=controllers,
         open_loop=open_loop,
         raw=raw,

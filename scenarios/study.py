@@ -53,13 +53,13 @@ import dataclasses
 import hashlib
 import itertools
 import json
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from speedmpc.models.checks import is_finite_real, is_integer, is_real
 from speedmpc.models.errors import VehicleFileError
 from speedmpc.models.files import bundled_names, bundled_or_given_path, looks_like_path, read_toml, resolve_reference
 from speedmpc.models.vehicle_file import SCHEMA, FieldDoc, parse_vehicle, table_keys
@@ -351,11 +351,8 @@ def _flatten(table: dict, prefix: str = "", leaf=lambda value: not isinstance(va
 
 
 def _is_value(value) -> bool:
-    return isinstance(value, str) or (
-        isinstance(value, (int, float))
-        and not isinstance(value, bool)
-        and (isinstance(value, int) or math.isfinite(value))
-    )
+    """A string or a number (an integer of any size, or a finite float)."""
+    return isinstance(value, str) or is_integer(value) or is_finite_real(value)
 
 
 def _check_name(path, field, name, controllers: list[str]):
@@ -415,9 +412,9 @@ def _monte_carlo(path, part_field, table, controllers) -> list[dict]:
             _fail(path, f"{field}.{key}", table[key], f"unknown key; allowed: {sorted(_MONTE_CARLO)}")
     n, s = _FIELD_BY_NAME["part.monte_carlo.samples"], _FIELD_BY_NAME["part.monte_carlo.seed"]
     samples, seed = table.get("samples"), table.get("seed", s.default)
-    if isinstance(samples, bool) or not isinstance(samples, int) or not n.low <= samples <= n.high:
+    if not is_integer(samples) or not n.low <= samples <= n.high:
         _fail(path, f"{field}.samples", samples, f"must be an integer in [{n.low:g}, {n.high:g}]")
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < s.low:
+    if not is_integer(seed) or seed < s.low:
         _fail(path, f"{field}.seed", seed, f"must be an integer >= {s.low:g}")
     draw = table.get("draw")
     if not isinstance(draw, dict) or not draw:
@@ -461,7 +458,7 @@ def apply_parameters(base: dict, parameters: dict, study_dir: Path) -> tuple[dic
             raw["initial_speed_kmh"] = value
         elif name == "vehicle":
             is_path = isinstance(value, str) and looks_like_path(value)
-            raw["vehicle"] = str((study_dir / value).resolve()) if is_path else value
+            raw["vehicle"] = str(Path(resolve_reference(value, study_dir)).resolve()) if is_path else value
         elif head in CONTROLLERS:
             raw.setdefault("controllers", {}).setdefault(head, {})[tail] = value
         else:
@@ -541,9 +538,7 @@ def parse_study(
         if len(set(controllers)) != len(controllers):
             _fail(path, "controllers", controllers, "must not repeat a controller")
     duration, spec = raw.get("duration"), _FIELD_BY_NAME["duration"]
-    if duration is not None and (
-        isinstance(duration, bool) or not isinstance(duration, (int, float)) or not spec.low < duration <= spec.high
-    ):
+    if duration is not None and (not is_real(duration) or not spec.low < duration <= spec.high):
         _fail(path, "duration", duration, f"must be a number of seconds in ({spec.low:g}, {spec.high:g}]")
     parts = raw.get("part")
     if not isinstance(parts, list) or not parts:

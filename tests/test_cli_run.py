@@ -123,7 +123,7 @@ def test_run_controller_series(short_run):
         rows = _read_csv(out / f"{name}.csv")
         assert tuple(rows[0]) == SERIES
         t = [float(row[0]) for row in rows[1:]]
-        assert t[0] == 0.0 and t[-1] == pytest.approx(scenario.duration, abs=scenario.sample_time)
+        assert t[0] == 0.0 and t[-1] == pytest.approx(scenario.case.duration, abs=scenario.sample_time)
         assert all(b > a for a, b in zip(t, t[1:]))
 
 

@@ -251,3 +251,14 @@ def test_run_starts_at_the_initial_position(car):
     assert abs(r.a[0]) < 1e-6
     lpf = run_lpf(car, case, SumoCC.passenger())
     assert lpf.series["s"][0] == 500.0
+
+
+def test_a_plant_that_goes_non_finite_ends_the_run_as_failed(car):
+    """A headwind that grows without bound after 1 s: the run stops there, marked failed, with finite metrics."""
+    wind = Profile((0.0, 1.0, 1.05), (0.0, 0.0, 1e200))
+    case = DrivingCase(3.0, Profile.constant(10.0), wind=wind, speed0=10.0)
+    result = run_closed_loop(car, Hold(), case)
+    assert not result.success and result.status == "failed"
+    assert result.message.startswith("the plant failed: non-finite state at t = 1.0")
+    assert result.series["t"][-1] == pytest.approx(1.0)  # the sample whose interval failed is the last one kept
+    assert all(math.isfinite(result.metrics[m]) for m in ("rms_speed_error_mps", "fuel_l_per_100km"))

@@ -61,7 +61,7 @@ def export(request, tmp_path_factory):
     model = build_vehicle(scenario.vehicle)
     settings, fallback = mpc_settings(scenario, model)
     python = RecordingMPC(model, settings, fallback, symbolic="MX")
-    result = run_closed_loop(model, python, scenario.driving_case())
+    result = run_closed_loop(model, python, scenario.case)
     return {
         "scenario": scenario,
         "exported": exported,
@@ -133,7 +133,7 @@ def test_c_commands_equal_the_default_python_controller(export):
         pytest.skip("capped RTI iterates amplify rounding differences between the SX and MX forms")
     scenario, model = export["scenario"], export["model"]
     python = RecordingMPC(model, export["settings"], export["fallback"])
-    run_closed_loop(model, python, dataclasses.replace(scenario.driving_case(), duration=30.0))
+    run_closed_loop(model, python, dataclasses.replace(scenario.case, duration=30.0))
     c = _c_controller(export)
     c.reset()
     worst = 0.0
@@ -170,7 +170,7 @@ def test_iterations_never_exceed_the_cap(export):
 def test_c_plant_equals_python_plant(export):
     """Replaying the commands, the C plant passes through the Python closed loop's states."""
     scenario, model = export["scenario"], export["model"]
-    case = scenario.driving_case()
+    case = scenario.case
     series = export["result"].series
     x0, gear0 = initial_state(model, case)
     plant = ExportedPlant(export["exported"].directory, x0, gear0, case.payload)

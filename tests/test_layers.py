@@ -117,6 +117,28 @@ def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
     return result
 
 
+def test_imports_inside_functions_and_relative_imports_are_read(tmp_path):
+    source = tmp_path / "probe.py"
+    source.write_text(
+        "import numpy\n"
+        "from .progress import ProgressBar\n"
+        "from .. import errors\n"
+        "def later():\n"
+        "    from speedmpc.mpc.cli import run, sweep\n"
+        "    import speedmpc.models.dynamics\n"
+        "    from speedmpc.benchmarks.harness import run_all\n",
+        encoding="utf-8",
+    )
+    assert _imports("speedmpc.mpc.cli.probe", source) == {
+        "speedmpc.mpc.cli.progress",
+        "speedmpc.mpc.errors",
+        "speedmpc.mpc.cli.run",
+        "speedmpc.mpc.cli.sweep",
+        "speedmpc.models.dynamics",
+        "speedmpc.benchmarks.harness",
+    }
+
+
 def test_cycle_finder_finds_a_cycle():
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
 

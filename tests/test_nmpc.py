@@ -274,7 +274,7 @@ def test_sqp_converges_at_every_sample_of_the_car_steps_drive():
     settings, fallback = mpc_settings(scenario, model)
     assert settings.solver == "sqp"
     controller = MPCController(model, settings, fallback)
-    result = run_closed_loop(model, controller, scenario.driving_case())
+    result = run_closed_loop(model, controller, scenario.case)
     assert result.success
     assert set(result.series["solver_status"]) == {"ok"}
     assert controller.failures == 0

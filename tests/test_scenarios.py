@@ -60,11 +60,11 @@ def test_every_bundled_scenario_loads_with_a_one_line_description(name):
     assert scenario.description.strip()
     assert "\n" not in scenario.description
     assert scenario.kind in ("closed_loop", "open_loop")
-    assert scenario.duration > 0
+    assert scenario.case.duration > 0
     if scenario.kind == "closed_loop":
-        assert scenario.speed_ref is not None and scenario.controllers
+        assert scenario.case.speed_ref is not None and scenario.controllers
     else:
-        assert scenario.open_loop is not None and scenario.speed_ref is None
+        assert scenario.open_loop is not None and scenario.case.speed_ref is None
 
 
 # --------------------------------------------------------------------------- 2. round trip
@@ -106,9 +106,9 @@ def test_short_version_of_each_closed_loop_scenario_runs(name):
         assert result.success, (controller, result.status, result.message)
         rms = result.metrics["rms_speed_error_mps"]
         v_ref = np.asarray(result.series["v_ref"], dtype=float)
-        span = max(np.max(v_ref), scenario.speed0) - min(np.min(v_ref), scenario.speed0)
+        span = max(np.max(v_ref), scenario.case.speed0) - min(np.min(v_ref), scenario.case.speed0)
         assert math.isfinite(rms) and rms <= span + 1.0, (controller, rms)  # tracks; never diverges
-        assert abs(result.series["t"][-1] - scenario.duration) < scenario.sample_time + 1e-9
+        assert abs(result.series["t"][-1] - scenario.case.duration) < scenario.sample_time + 1e-9
     mpc = results["mpc"]
     steps = len(mpc.series["t"])
     assert mpc.metrics["fallbacks"] <= max(2, 0.1 * steps), mpc.metrics["fallbacks"]
@@ -206,7 +206,7 @@ def test_nedc_duration_distance_and_top_speed():
 def test_nedc_speed_at_breakpoints(t, kmh):
     cycle = nedc()
     assert np.interp(t, cycle.time, cycle.speed) / KMH == pytest.approx(kmh, abs=1e-9)
-    assert load_scenario("car_nedc").speed_ref(float(t)) / KMH == pytest.approx(kmh, abs=1e-9)
+    assert load_scenario("car_nedc").case.speed_ref(float(t)) / KMH == pytest.approx(kmh, abs=1e-9)
 
 
 def test_nedc_follows_every_breakpoint():
@@ -220,13 +220,13 @@ def test_nedc_follows_every_breakpoint():
 
 def test_nedc_scenario_reference_and_repeat(tmp_path):
     scenario = load_scenario("car_nedc")
-    assert scenario.duration == pytest.approx(1180.0)
+    assert scenario.case.duration == pytest.approx(1180.0)
     raw = copy.deepcopy(scenario.raw)
     raw["reference"]["repeat"] = 2
     raw["duration"] = 2360.0
     twice = parse_scenario(raw, scenario.path)
-    assert twice.speed_ref(1180.0 + 61.0) / KMH == pytest.approx(32.0)
-    assert twice.speed_ref(1180.0 + 780.0 + 336.0) / KMH == pytest.approx(120.0)
+    assert twice.case.speed_ref(1180.0 + 61.0) / KMH == pytest.approx(32.0)
+    assert twice.case.speed_ref(1180.0 + 780.0 + 336.0) / KMH == pytest.approx(120.0)
 
 
 # --------------------------------------------------------------------------- 5. user cycle CSV
@@ -254,10 +254,10 @@ def test_user_cycle_csv_relative_to_the_scenario_file(tmp_path, monkeypatch):
     monkeypatch.chdir(elsewhere)
     scenario = load_scenario(path)
     for t, kmh in ((0.0, 0.0), (10.0, 36.0), (20.0, 54.0), (30.0, 72.0), (40.0, 72.0)):
-        assert scenario.speed_ref(t) / KMH == pytest.approx(kmh)
+        assert scenario.case.speed_ref(t) / KMH == pytest.approx(kmh)
     # the grade column is by distance: 0-10 s covers 50 m at 1 %, 10-30 s 300 m more at 2 %
-    assert scenario.grade(50.0) == pytest.approx(math.atan(0.01))
-    assert scenario.grade(350.0) == pytest.approx(math.atan(0.02))
+    assert scenario.case.grade(50.0) == pytest.approx(math.atan(0.01))
+    assert scenario.case.grade(350.0) == pytest.approx(math.atan(0.02))
 
     cycle = load_cycle_csv(scenarios / "my.csv")
     assert cycle.duration == 40.0 and cycle.distance == pytest.approx(50.0 + 300.0 + 200.0)
@@ -266,8 +266,8 @@ def test_user_cycle_csv_relative_to_the_scenario_file(tmp_path, monkeypatch):
 def test_user_cycle_csv_without_grade_and_with_a_road(tmp_path):
     (tmp_path / "flat.csv").write_text("time_s,speed_kmh\n5,0\n15,36\n", encoding="utf-8")
     scenario = load_scenario(_cycle_scenario(tmp_path, "flat.csv", "[road]\ngrade = [[0, 0], [100, 3]]\n"))
-    assert scenario.speed_ref(5.0) / KMH == pytest.approx(18.0)  # times shifted to start at 0
-    assert scenario.grade(100.0) == pytest.approx(math.atan(0.03))
+    assert scenario.case.speed_ref(5.0) / KMH == pytest.approx(18.0)  # times shifted to start at 0
+    assert scenario.case.grade(100.0) == pytest.approx(math.atan(0.03))
     cycle = load_cycle_csv(tmp_path / "flat.csv")
     assert cycle.grade is None and cycle.time[0] == 0.0
 

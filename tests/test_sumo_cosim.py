@@ -30,7 +30,7 @@ def cosim_and_closed_loop(request):
     scenario = load_scenario(name)
     cosim = run_cosimulation(scenario, controller, duration=duration)
     model = build_vehicle(scenario.vehicle)
-    case = dataclasses.replace(scenario.driving_case(), duration=duration)
+    case = dataclasses.replace(scenario.case, duration=duration)
     closed = run_closed_loop(model, build_controller(scenario, model, controller), case)
     return scenario, controller, cosim, closed
 
@@ -62,9 +62,9 @@ def test_sumo_cc_reference_equals_models_lpf(cosim_and_closed_loop):
     assert np.max(np.abs(tr["reference_v_sumo"] - tr["reference_v_lpf"])) <= 1e-9
     assert cosim.agreement["reference_steps_with_a_leader_within_250m"] == 0
     # it was given the scenario's desired speed, step by step
-    desired = [scenario.speed_ref(t) for t in tr["t"][:-1]]
+    desired = [scenario.case.speed_ref(t) for t in tr["t"][:-1]]
     np.testing.assert_allclose(tr["reference_desired"][:-1], desired)
-    assert "sumo_cc" in cosim.results and cosim.results["sumo_cc"].series["v"][0] == scenario.speed0
+    assert "sumo_cc" in cosim.results and cosim.results["sumo_cc"].series["v"][0] == scenario.case.speed0
 
 
 def test_background_traffic_follows_sumo_models(cosim_and_closed_loop):

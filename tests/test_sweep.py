@@ -62,10 +62,10 @@ headwind_mps = { normal = [0.0, 2.0] }
     assert [r.key for r in again.runs] == [r.key for r in study.runs]
     run = study.runs[7]
     scenario = run.scenario()
-    assert scenario.payload == run.parameters["payload_kg"]
+    assert scenario.case.payload == run.parameters["payload_kg"]
     assert scenario.controllers["mpc"]["horizon"] == run.parameters["mpc.horizon"]
     assert scenario.vehicle.body.drag_coefficient == run.parameters["body.drag_coefficient"]
-    assert float(scenario.wind(10.0)) == pytest.approx(run.parameters["headwind_mps"])
+    assert float(scenario.case.wind(10.0)) == pytest.approx(run.parameters["headwind_mps"])
 
 
 def test_grade_and_speed_parameters_become_the_scenario(tmp_path):
@@ -78,8 +78,9 @@ grid = { grade_pct = [2.5], speed_kmh = [70] }
 """))
     scenario = study.runs[0].scenario()
     for s in (0.0, 1234.0, 1e5):
-        assert float(scenario.grade(s)) == pytest.approx(math.atan(0.025))
-    assert float(scenario.speed_ref(50.0)) == pytest.approx(70 / 3.6) and scenario.speed0 == pytest.approx(70 / 3.6)
+        assert float(scenario.case.grade(s)) == pytest.approx(math.atan(0.025))
+    case = scenario.case
+    assert float(case.speed_ref(50.0)) == pytest.approx(70 / 3.6) and case.speed0 == pytest.approx(70 / 3.6)
 
 
 def test_the_key_is_the_content_not_the_order(tmp_path):

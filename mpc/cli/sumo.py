@@ -29,7 +29,8 @@ def _sumo(args) -> int:
         gui=args.gui,
         progress=ProgressBar(f"{scenario.name} in SUMO"),
     )
-    paths = write_cosimulation(out, dataclasses.replace(scenario, duration=cosim.agreement["duration_s"]), cosim)
+    ran = dataclasses.replace(scenario, case=dataclasses.replace(scenario.case, duration=cosim.agreement["duration_s"]))
+    paths = write_cosimulation(out, ran, cosim)
     print((Path(out) / "summary.md").read_text(encoding="utf-8"))
     print(f"wrote {len(paths)} files to {out} in {time.perf_counter() - start:.1f} s")
     return 0

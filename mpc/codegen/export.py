@@ -114,7 +114,7 @@ def export_c(scenario: Scenario, directory: str | Path) -> ExportedController:
             settings.solver,
             "sqp or rti for export-c (IPOPT is not code-generable)",
         )
-    return export_controller(model, settings, scenario.driving_case(), directory, scenario.name)
+    return export_controller(model, settings, scenario.case, directory, scenario.name)
 
 
 def export_controller(

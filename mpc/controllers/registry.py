@@ -32,7 +32,7 @@ from speedmpc.mpc.controllers.lpf.laws import SumoCC, ThesisLPF
 from speedmpc.mpc.controllers.nmpc.controller import MPCController, MPCSettings
 from speedmpc.mpc.controllers.pi.controller import PIController, PISettings
 from speedmpc.mpc.controllers.pi.tuning import tune_pi
-from speedmpc.mpc.simulation.closed_loop import ClosedLoopResult
+from speedmpc.mpc.simulation.closed_loop import RunResult
 from speedmpc.scenarios.case import ComfortLimits, DrivingCase
 from speedmpc.scenarios.errors import ScenarioFileError
 from speedmpc.scenarios.scenario import Scenario
@@ -82,7 +82,7 @@ def _check_pi_table(scenario: Scenario, table: dict) -> None:
 
 def _pi_settings(scenario: Scenario, model: VehicleModel, table: dict, comfort: ComfortLimits) -> PISettings:
     _check_pi_table(scenario, table)
-    initial = scenario.speed_ref(0.0) if scenario.speed_ref is not None else 0.0
+    initial = scenario.case.speed_ref(0.0) if scenario.case.speed_ref is not None else 0.0
     speed = table.get("tune_speed_kmh", max(initial / KMH, 50.0)) * KMH
     options = {k: v for k, v in table.items() if k in _PI_OPTION_KEYS}
     try:
@@ -126,14 +126,15 @@ def lpf_settings(scenario: Scenario, table: dict) -> SumoCC | ThesisLPF:
 
 def mpc_settings(scenario: Scenario, model: VehicleModel) -> tuple[MPCSettings, PISettings]:
     """The MPC settings of a scenario's ``[controllers.mpc]`` (defaults if absent) and its PI fallback's."""
-    comfort = scenario.comfort
+    comfort = scenario.case.comfort
     fallback = _pi_settings(scenario, model, scenario.controllers.get("pi", {}), comfort)
     fixed = {"sample_time": scenario.sample_time, "comfort": comfort}
     return _settings(scenario, "mpc", MPCSettings, scenario.controllers.get("mpc", {}), fixed), fallback
 
 
 def _check_mpc_table(scenario: Scenario, table: dict) -> None:
-    _settings(scenario, "mpc", MPCSettings, table, {"sample_time": scenario.sample_time, "comfort": scenario.comfort})
+    fixed = {"sample_time": scenario.sample_time, "comfort": scenario.case.comfort}
+    _settings(scenario, "mpc", MPCSettings, table, fixed)
 
 
 def _build_mpc(scenario: Scenario, model: VehicleModel) -> MPCController:
@@ -141,10 +142,10 @@ def _build_mpc(scenario: Scenario, model: VehicleModel) -> MPCController:
 
 
 def _build_pi(scenario: Scenario, model: VehicleModel) -> PIController:
-    return PIController(model, _pi_settings(scenario, model, scenario.controllers.get("pi", {}), scenario.comfort))
+    return PIController(model, _pi_settings(scenario, model, scenario.controllers.get("pi", {}), scenario.case.comfort))
 
 
-def _run_lpf(scenario: Scenario, model: VehicleModel, case: DrivingCase) -> ClosedLoopResult:
+def _run_lpf(scenario: Scenario, model: VehicleModel, case: DrivingCase) -> RunResult:
     return run_lpf(model, case, lpf_settings(scenario, scenario.controllers["lpf"]))
 
 
@@ -162,14 +163,14 @@ class ControllerEntry:
     build : callable or None
         ``build(scenario, model) -> Controller`` for a feedback controller run on the plant.
     run_baseline : callable or None
-        ``run_baseline(scenario, model, case) -> ClosedLoopResult`` for a baseline that is not
+        ``run_baseline(scenario, model, case) -> RunResult`` for a baseline that is not
         a feedback controller (the LPF: a kinematic trajectory costed on the vehicle).
     """
 
     name: str
     check_table: Callable[[Scenario, dict], None]
     build: Callable[[Scenario, VehicleModel], Controller] | None = None
-    run_baseline: Callable[[Scenario, VehicleModel, DrivingCase], ClosedLoopResult] | None = None
+    run_baseline: Callable[[Scenario, VehicleModel, DrivingCase], RunResult] | None = None
 
     @property
     def feedback(self) -> bool:

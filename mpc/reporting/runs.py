@@ -22,19 +22,19 @@ from speedmpc.models.constants import KMH
 from speedmpc.mpc.atomic import save_figure, write_text
 from speedmpc.mpc.controllers.base import OK
 from speedmpc.mpc.reporting.formats import COLORS, METRIC_LABELS, cell, csv_table, json_safe, markdown_table
-from speedmpc.mpc.simulation.closed_loop import SERIES, ClosedLoopResult
+from speedmpc.mpc.simulation.closed_loop import SERIES, ResultKind, RunResult
 from speedmpc.mpc.simulation.metrics import METRIC_NAMES
 from speedmpc.scenarios.scenario import Scenario
 
 
-def series_csv(result: ClosedLoopResult) -> str:
+def series_csv(result: RunResult) -> str:
     """The time series of one controller as CSV (columns :data:`SERIES`)."""
     columns = [result.series[name] for name in SERIES]
     rows = [[cell(col[k]) for col in columns] for k in range(len(columns[0]))]
     return csv_table(rows, list(SERIES))
 
 
-def metrics_rows(results: dict[str, ClosedLoopResult]) -> list[dict]:
+def metrics_rows(results: dict[str, RunResult]) -> list[dict]:
     """One dict per controller: ``controller`` then every metric."""
     return [{"controller": name, **{m: r.metrics[m] for m in METRIC_NAMES}} for name, r in results.items()]
 
@@ -58,10 +58,10 @@ def _overlay(results, title, ylabel, key, scale=1.0, extra=None, step=False) -> 
     return fig
 
 
-def run_figures(scenario: Scenario, results: dict[str, ClosedLoopResult]) -> dict[str, Figure]:
+def run_figures(scenario: Scenario, results: dict[str, RunResult]) -> dict[str, Figure]:
     """The overlaid figures of a closed-loop run, by file name."""
     first = next(iter(results.values()))
-    accel, decel = scenario.comfort.accel, scenario.comfort.decel
+    accel, decel = scenario.case.comfort.accel, scenario.case.comfort.decel
 
     def reference(ax):
         ax.plot(first.series["t"], first.series["v_ref"] / KMH, color="black", lw=1.0, ls="--", label="reference")
@@ -96,7 +96,7 @@ def run_figures(scenario: Scenario, results: dict[str, ClosedLoopResult]) -> dic
     return figs
 
 
-def summary_markdown(scenario: Scenario, results: dict[str, ClosedLoopResult]) -> str:
+def summary_markdown(scenario: Scenario, results: dict[str, RunResult]) -> str:
     """``summary.md`` of a closed-loop run."""
     rows = metrics_rows(results)
     main = [
@@ -113,10 +113,14 @@ def summary_markdown(scenario: Scenario, results: dict[str, ClosedLoopResult]) -
         "solve_time_p99_ms",
         "fallbacks",
     ]
-    notes = [f"- `{name}`: {r.message}; status {r.status}" for name, r in results.items()]
+    how = {
+        ResultKind.CLOSED_LOOP: "closed loop on the plant",
+        ResultKind.COSTED_TRAJECTORY: "trajectory costed on the vehicle",
+    }
+    notes = [f"- `{name}` ({how[r.kind]}): {r.message}; status {r.status}" for name, r in results.items()]
     return (
         f"# {scenario.name}\n\n{scenario.description}\n\nVehicle: {scenario.vehicle.name}; "
-        f"{scenario.duration:g} s at a sample time of {scenario.sample_time:g} s.\n\n"
+        f"{scenario.case.duration:g} s at a sample time of {scenario.sample_time:g} s.\n\n"
         + markdown_table(rows, main)
         + "\nAll metrics are in `metrics.csv`; definitions in `mpc/simulation/metrics.py`.\n\n"
         + "\n".join(notes)
@@ -190,7 +194,7 @@ def _write_open_loop(out: Path, scenario: Scenario, results: dict) -> list[Path]
     return written
 
 
-def compare_rows(runs: list[tuple[Scenario, dict[str, ClosedLoopResult]]]) -> list[dict]:
+def compare_rows(runs: list[tuple[Scenario, dict[str, RunResult]]]) -> list[dict]:
     """Rows of the cross-scenario table: scenario, vehicle, controller, every metric."""
     rows = []
     for scenario, results in runs:
@@ -238,7 +242,7 @@ def compare_figure(rows: list[dict]) -> Figure:
     return fig
 
 
-def write_compare(out_dir: str | Path, runs: list[tuple[Scenario, dict[str, ClosedLoopResult]]]) -> list[Path]:
+def write_compare(out_dir: str | Path, runs: list[tuple[Scenario, dict[str, RunResult]]]) -> list[Path]:
     """Write ``compare.csv``, ``compare.md`` and ``compare.png`` (per-scenario folders written by the caller)."""
     out = Path(out_dir)
     rows = compare_rows(runs)

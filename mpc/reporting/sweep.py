@@ -128,8 +128,8 @@ def write_aggregate(
     text = (
         f"# Sweep {study_name}\n\n{description}\n\nWritten by `speedmpc sweep`; runs: {status}. "
         "One record per run is in `runs/` (key = hash of the run's parameters); metric definitions in "
-        "`mpc/metrics.py`; `not_ok_samples` counts samples whose controller status was not `ok` (for the MPC each "
-        "applied a counted fallback).\n\n" + markdown_table(rows, columns)
+        "`mpc/simulation/metrics.py`; `not_ok_samples` counts samples whose controller status was not `ok` "
+        "(for the MPC each applied a counted fallback).\n\n" + markdown_table(rows, columns)
     )
     written.append(write_text(out / "aggregate.md", text))
     fig = summary_figure(rows, parameters)

@@ -67,7 +67,7 @@ class LoopState:
 
 
 class ResultKind(StrEnum):
-    """How a :class:`ClosedLoopResult` was obtained."""
+    """How a :class:`RunResult` was obtained."""
 
     CLOSED_LOOP = "closed_loop"
     """A feedback controller drove the plant; ``solver_status`` is each command's status."""
@@ -78,8 +78,8 @@ class ResultKind(StrEnum):
 
 
 @dataclass
-class ClosedLoopResult:
-    """Time series of one run at the controller samples, its metrics and status.
+class RunResult:
+    """Time series of one run at the controller samples (a closed loop or a costed trajectory), its metrics and status.
 
     ``kind`` says whether a controller drove the plant or a trajectory was costed on it.
     ``series`` holds :data:`SERIES` (``solver_status`` as strings) plus ``wheel_power``
@@ -120,7 +120,7 @@ class ClosedLoop:
 
     :meth:`sample` lets the controller act at the current sample and records it;
     :meth:`advance` integrates the plant a number of ``plant_dt`` steps under the held
-    command; :meth:`result` builds the :class:`ClosedLoopResult`. Driving it as
+    command; :meth:`result` builds the :class:`RunResult`. Driving it as
     :func:`run_closed_loop` does (``sample``, then ``advance(substeps)``, until ``done``)
     gives the same result, value for value; a caller may split the ``substeps`` of a sample
     into several ``advance`` calls (reading :attr:`x` in between) without changing it.
@@ -138,6 +138,8 @@ class ClosedLoop:
         start: LoopState | None = None,
         final_sample: bool = True,
     ):
+        if case.speed_ref is None:
+            raise ValueError("run_closed_loop: the case has no reference speed (an open-loop case)")
         ts = controller.sample_time
         substeps = round(ts / plant_dt)
         if substeps < 1 or abs(substeps * plant_dt - ts) > 1e-9 * ts:
@@ -225,10 +227,12 @@ class ClosedLoop:
     def advance(self, steps: int | None = None) -> np.ndarray:
         """Integrate the plant ``steps`` plant steps (default: the rest of the sample) under the held command.
 
-        The steps are integrated in one :meth:`speedmpc.models.simulate.Plant.steps` call with the gear
-        held, and again from the first step where the gearbox (updated between the steps, as
-        step by step) changes gear or shift factor. Returns the new state :attr:`x`; on a
-        non-finite state the run is marked failed.
+        The plant advances by :meth:`speedmpc.models.simulate.Plant.advance`: the steps in one
+        integrator call with the gear held, and again from the first step where the gearbox
+        (updated between the steps, as step by step) changes gear or shift factor; the update
+        after the last step waits for the next call or sample. Returns the new state :attr:`x`;
+        if the plant fails (a non-finite state, a failed integration) the run is marked failed
+        there.
         """
         if self._command is None or self.done:
             raise RuntimeError("ClosedLoop.advance: take a sample first (and not after the last one)")
@@ -257,12 +261,12 @@ class ClosedLoop:
             )
             self.x = run.x
             if run.status == "failed":
-                self.status, self.message, self._last = "failed", f"plant {run.message}", self.k - 1
+                self.status, self.message, self._last = "failed", f"the plant failed: {run.message}", self.k - 1
         self._substep += steps
         return self.x
 
-    def result(self) -> ClosedLoopResult:
-        """The :class:`ClosedLoopResult` of the samples taken so far."""
+    def result(self) -> RunResult:
+        """The :class:`RunResult` of the samples taken so far."""
         last = min(self._last, self.k - 1)
         model, case, ts = self.model, self.case, self.sample_time
         rows = {key: val[: last + 1] for key, val in self._rows.items()}
@@ -298,7 +302,7 @@ class ClosedLoop:
         final = None
         if status != "failed" and not self.final_sample and self.done:
             final = LoopState(self.k0 + self.samples, self.x, self.gearbox, self._previous)
-        return ClosedLoopResult(self.controller.name, series, metrics, status != "failed", status, self.message, final)
+        return RunResult(self.controller.name, series, metrics, status != "failed", status, self.message, final)
 
 
 _ROWS = (
@@ -347,7 +351,7 @@ def run_closed_loop(
     progress=None,
     start: LoopState | None = None,
     final_sample: bool = True,
-) -> ClosedLoopResult:
+) -> RunResult:
     """Run ``controller`` on the plant through ``case``.
 
     Parameters
@@ -371,7 +375,7 @@ def run_closed_loop(
 
     Returns
     -------
-    ClosedLoopResult
+    RunResult
     """
     loop = ClosedLoop(model, controller, case, plant_dt, method, start, final_sample)
     while not loop.done:

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from speedmpc.models.checks import is_integer
 from speedmpc.models.dynamics import VehicleModel
 from speedmpc.mpc.atomic import atomic_path
 from speedmpc.mpc.controllers.base import Controller
@@ -59,7 +60,7 @@ class RunningMetrics:
         self.first_t = self.last = None
 
     def add(self, series: dict[str, np.ndarray]) -> None:
-        """Add the samples of one segment (the series of a :class:`ClosedLoopResult`)."""
+        """Add the samples of one segment (the series of a :class:`RunResult`)."""
         t, v, a = series["t"], series["v"], series["a"]
         e = v - series["v_ref"]
         power = np.maximum(series["wheel_power"], 0.0)
@@ -202,7 +203,7 @@ def run_long_drive(
     ts = controller.sample_time
     total = int(math.floor(case.duration / ts + 1e-9))
     per_segment = int(round(segment_s / ts))
-    if per_segment < 1 or isinstance(keep_every, bool) or not isinstance(keep_every, int) or keep_every < 1:
+    if per_segment < 1 or not is_integer(keep_every) or keep_every < 1:
         raise ValueError(
             f"run_long_drive: segment_s = {segment_s} s and keep_every = {keep_every!r}: both must be >= 1 sample"
         )

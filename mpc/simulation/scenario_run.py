@@ -31,7 +31,7 @@ def run_scenario(
     Returns
     -------
     dict
-        Controller name to :class:`ClosedLoopResult`; for an open-loop scenario, run label
+        Controller name to :class:`RunResult`; for an open-loop scenario, run label
         to ``(SimulationResult, LpfResult)``.
     """
     model = build_vehicle(scenario.vehicle)
@@ -50,7 +50,7 @@ def run_scenario(
                 name,
                 f"not configured in this scenario; it has {list(scenario.controllers)}",
             )
-    case = scenario.driving_case()
+    case = scenario.case
     results = {}
     for name in names:
         report = (lambda done, total, label=name: progress(label, done, total)) if progress else None
@@ -67,8 +67,8 @@ def _run_open_loop(scenario: Scenario, model: VehicleModel) -> dict[str, tuple[S
     lpf = ThesisLPF.truck() if scenario.heavy else ThesisLPF.car()
     results = {}
     if not runs.ranges:
-        plant = simulate(model, scenario.duration, throttle=runs.throttle, load0=0.0)
-        results["full"] = (plant, simulate_lpf(lpf, runs.lpf_desired_speed, scenario.duration))
+        plant = simulate(model, scenario.case.duration, throttle=runs.throttle, load0=0.0)
+        results["full"] = (plant, simulate_lpf(lpf, runs.lpf_desired_speed, scenario.case.duration))
         return results
     for v_from, v_to in runs.ranges:
         label = f"{v_from / KMH:g}-{v_to / KMH:g}"
@@ -78,7 +78,13 @@ def _run_open_loop(scenario: Scenario, model: VehicleModel) -> dict[str, tuple[S
         else:
             gear, load = model.params.launch.start_gear, 0.0
         plant = simulate(
-            model, scenario.duration, throttle=runs.throttle, speed0=v_from, load0=load, gear0=gear, stop_speed=v_to
+            model,
+            scenario.case.duration,
+            throttle=runs.throttle,
+            speed0=v_from,
+            load0=load,
+            gear0=gear,
+            stop_speed=v_to,
         )
-        results[label] = (plant, simulate_lpf(lpf, v_to, scenario.duration, speed0=v_from))
+        results[label] = (plant, simulate_lpf(lpf, v_to, scenario.case.duration, speed0=v_from))
     return results

@@ -42,7 +42,7 @@ from speedmpc.models.errors import SpeedmpcError
 from speedmpc.mpc.controllers.lpf.costing import cost_trajectory
 from speedmpc.mpc.controllers.lpf.laws import SumoCC, simulate_lpf
 from speedmpc.mpc.controllers.registry import FEEDBACK_CONTROLLERS, build_controller, lpf_settings
-from speedmpc.mpc.simulation.closed_loop import ClosedLoop, ClosedLoopResult, result_metrics
+from speedmpc.mpc.simulation.closed_loop import ClosedLoop, RunResult, result_metrics
 from speedmpc.mpc.sumo.native import (
     EGO_EDGE,
     REFERENCE_EDGE,
@@ -92,7 +92,7 @@ class CosimResult:
     Attributes
     ----------
     results : dict
-        ``{controller: ClosedLoopResult, "sumo_cc": ClosedLoopResult}``: the ego at the
+        ``{controller: RunResult, "sumo_cc": RunResult}``: the ego at the
         controller samples with ``t``, ``s``, ``v`` as SUMO reports them (the other columns
         are the plant's), and SUMO's CC vehicle costed on the vehicle like the LPF baseline.
     trace : dict of numpy.ndarray
@@ -100,14 +100,14 @@ class CosimResult:
     agreement : dict
         Measured figures: largest ego speed and position differences SUMO vs plant, largest
         speed difference SUMO CC vs :mod:`speedmpc.mpc.controllers.lpf.laws`, steps, step length, SUMO version.
-    closed_loop : ClosedLoopResult
+    closed_loop : RunResult
         The plant's own closed-loop result (the trajectory imposed on SUMO).
     """
 
-    results: dict[str, ClosedLoopResult]
+    results: dict[str, RunResult]
     trace: dict[str, np.ndarray]
     agreement: dict
-    closed_loop: ClosedLoopResult
+    closed_loop: RunResult
 
 
 def _config_inputs(sumocfg: Path) -> dict[str, list[str]]:
@@ -267,7 +267,7 @@ def run_cosimulation(
         net_path = bundled_network()
 
     model = build_vehicle(scenario.vehicle)
-    case = scenario.driving_case()
+    case = scenario.case
     if duration is not None:
         case = dataclasses.replace(case, duration=float(duration))
     reference = _reference_settings(scenario, None)
@@ -447,7 +447,7 @@ def _drive(sumo, loop: ClosedLoop, case, reference: SumoCC, per_sample, plant_st
     return trace, agreement
 
 
-def _ego_result(plant: ClosedLoopResult, trace, per_sample: int, case, model) -> ClosedLoopResult:
+def _ego_result(plant: RunResult, trace, per_sample: int, case, model) -> RunResult:
     """The ego at the controller samples with ``t``, ``s``, ``v`` as SUMO reported them."""
     n = len(plant.series["t"])
     rows = np.arange(n) * per_sample
@@ -458,7 +458,7 @@ def _ego_result(plant: ClosedLoopResult, trace, per_sample: int, case, model) ->
     series["s"] = trace["ego_s_sumo"][rows] - EGO_START + case.position0
     metrics = result_metrics(series, case, model)
     message = f"ego driven in SUMO by the plant and its {plant.controller} controller; {plant.message}"
-    return ClosedLoopResult(plant.controller, series, metrics, plant.success, plant.status, message)
+    return RunResult(plant.controller, series, metrics, plant.success, plant.status, message)
 
 
 __all__ = ["BACKGROUND_VEHICLES", "CosimResult", "EGO_START", "TRACE_COLUMNS", "run_cosimulation"]

@@ -19,6 +19,7 @@ from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 
+from speedmpc.models.checks import is_integer
 from speedmpc.models.errors import SpeedmpcError
 from speedmpc.mpc.reporting.runs import series_csv
 from speedmpc.mpc.simulation.metrics import failure_counts
@@ -132,7 +133,7 @@ def run_sweep(
     -------
     ResultsStore, SweepSummary
     """
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+    if not is_integer(workers) or workers < 1:
         raise SpeedmpcError(f"--workers {workers!r}: must be an integer >= 1")
     start = time.perf_counter()
     store = ResultsStore(out, study.name, study.runs)

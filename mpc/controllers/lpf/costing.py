@@ -22,7 +22,7 @@ from speedmpc.models.gears import Gearbox
 from speedmpc.mpc.controllers.base import OK
 from speedmpc.mpc.controllers.lpf.laws import SumoCC, ThesisLPF, simulate_lpf
 from speedmpc.mpc.controllers.pi.controller import ForceMap
-from speedmpc.mpc.simulation.closed_loop import ClosedLoopResult, ResultKind, initial_state
+from speedmpc.mpc.simulation.closed_loop import ResultKind, RunResult, initial_state
 from speedmpc.mpc.simulation.metrics import compute_metrics
 from speedmpc.scenarios.case import DrivingCase
 
@@ -34,7 +34,7 @@ INFEASIBLE = "infeasible"
 
 def run_lpf(
     model: VehicleModel, case: DrivingCase, settings: SumoCC | ThesisLPF, name: str = "lpf"
-) -> ClosedLoopResult:
+) -> RunResult:
     """The LPF's trajectory through ``case``, costed on ``model`` (see module docstring).
 
     For :class:`SumoCC` with speed checks the lane speed limit before the first step is
@@ -66,7 +66,7 @@ def cost_trajectory(
     step_time: float,
     name: str,
     label: str,
-) -> ClosedLoopResult:
+) -> RunResult:
     """Cost a kinematic speed trajectory on ``model`` by quasi-static inversion (module docstring).
 
     Parameters
@@ -157,4 +157,4 @@ def cost_trajectory(
     )
     infeasible = statuses.count(INFEASIBLE)
     message = f"{label} trajectory of {case.duration} s; the vehicle cannot deliver it at {infeasible} of {n} samples"
-    return ClosedLoopResult(name, full, metrics, True, "finished", message, kind=ResultKind.COSTED_TRAJECTORY)
+    return RunResult(name, full, metrics, True, "finished", message, kind=ResultKind.COSTED_TRAJECTORY)
