@@ -3,6 +3,8 @@
 import importlib
 import inspect
 import pkgutil
+import re
+from pathlib import Path
 
 import pytest
 
@@ -12,6 +14,7 @@ from speedmpc.mpc.controllers.nmpc.controller import MPCSettings
 from speedmpc.mpc.controllers.pi.controller import PISettings
 from speedmpc.scenarios.case import ComfortLimits
 
+ROOT = Path(__file__).resolve().parent.parent
 MODULES = [
     importlib.import_module(info.name)
     for package in (models, mpc, scenarios, benchmarks)
@@ -51,3 +54,10 @@ def test_misspelt_settings_keywords_raise(build):
 def test_misspelt_simulate_keyword_raises(car):
     with pytest.raises(TypeError, match="unexpected keyword"):
         simulate(car, 1.0, throttel=0.5)
+
+
+def test_every_module_is_in_the_api_reference():
+    pages = "".join(p.read_text(encoding="utf-8") for p in (ROOT / "docs" / "api").glob("*.md"))
+    documented = set(re.findall(r"\.\. automodule:: (\S+)", pages))
+    missing = sorted(module.__name__ for module in MODULES if module.__name__ not in documented)
+    assert not missing, f"modules without an API reference section in docs/api/: {missing}"

@@ -13,9 +13,9 @@ import sys
 from importlib.metadata import entry_points
 
 from speedmpc.models.errors import SpeedmpcError
-from speedmpc.mpc.cli import calibrate, export_c, listing, run, sumo, sweep, validate
+from speedmpc.mpc.cli import calibrate, export_c, inspect, listing, run, sumo, sweep, validate
 
-COMMANDS = (listing, run, validate, calibrate, export_c, sumo, sweep)
+COMMANDS = (listing, run, validate, inspect, calibrate, export_c, sumo, sweep)
 """The command modules of this package, in the order of ``speedmpc --help``."""
 ENTRY_POINT_GROUP = "speedmpc.commands"
 """Entry-point group of commands added by other packages."""
