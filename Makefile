@@ -4,8 +4,8 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 # Extras installed into .venv: the test suite uses SUMO, Dask and do-mpc ('bench', also for make bench);
-# 'docs' builds the documentation (make docs).
-EXTRAS ?= test,sumo,dask,bench,docs
+# 'docs' builds the documentation (make docs); 'wltp' brings the WLTC cycle tables.
+EXTRAS ?= test,sumo,dask,bench,docs,wltp
 
 .PHONY: demo test validate bench docs clean
 

@@ -16,13 +16,19 @@ Forces, per driven vehicle (SI units):
 * engine torque ``T_e = load · T_max(ω_e) − (1 − load) · c · T_fric(ω_e)`` with the
   smoothed full-load curve ``T_max`` (0 above cut-off) and closed-throttle drag
   ``T_fric`` acting only through a coupled driveline (``c = ∂ω_e/∂ω_in``);
-* traction ``F_t = smin(σ η i_g i_f TR T_e / r, μ N_driven)``; ``σ`` is the shift torque
-  factor, ``TR`` the converter torque ratio; ``N_driven`` includes load transfer;
+* drive force ``F_e = σ η i_g i_f TR T_e / r``; ``σ`` is the shift torque factor, ``TR``
+  the converter torque ratio; tyre limit ``F_lim = μ N_driven``, ``N_driven`` with load transfer;
 * aero ``F_a = ½ ρ C_d A (v + v_w)|v + v_w|``; rolling ``F_r = C_r m g cos θ · tanh(v/v₀)``;
   grade ``F_g = m g sin θ``; brake ``F_b = smin(brake · F_b,max, μ m g cos θ) · tanh(v/v₀)``;
   the converter's lock-up clutch makes ``TR = 1`` once the driveline is coupled;
-* ``m_eff dv/dt = F_t − F_a − F_r − F_g − F_b`` with ``m_eff = m + J_w/r² + c J_e (i_g i_f / r)²``,
-  ``ds/dt = v``, ``dload/dt = (σ · throttle − load)/τ``; a vehicle at rest does not roll back.
+* ``dv/dt = smin(a_grip, a_slip)``: with grip ``a_grip = (F_e − R)/m_eff``,
+  ``m_eff = m + J_w/r² + c J_e (i_g i_f / r)²``, ``R = F_a + F_r + F_g + F_b``; with the driven
+  tyres slipping ``a_slip = (F_lim − F_a − F_r − F_g − (1 − f) F_b)/m_v``,
+  ``m_v = m + J_w,undriven/r²`` (the engine and the driven wheels no longer load the vehicle;
+  the driven wheels' brake share ``f`` is held by the slipping tyres);
+  ``ds/dt = v``, ``dload/dt = (σ · throttle − load)/τ``; a vehicle at rest does not roll back;
+* outputs: traction force ``m_v dv/dt + R``, the force the tyres pass to the road, and
+  effective mass ``m_v``, the mass it accelerates.
 
 Corrections to the thesis (docs/physics.md), applied here:
 
@@ -128,6 +134,15 @@ def fit_torque_curve(params: VehicleParams) -> SmoothCurve:
     return fit_smooth_curve(e.curve_speeds, e.curve_torques, e.max_fit_deviation, pinned=(len(e.curve_speeds) - 1,))
 
 
+def undriven_wheel_inertia(params: VehicleParams) -> float:
+    """Inertia of the undriven wheels [kg·m²]: none with all-wheel drive, else half of all wheels'.
+
+    A vehicle file gives the inertia of all wheels and the driven axle; the wheels are taken
+    alike on two axles, so with one axle driven half of the inertia is undriven.
+    """
+    return 0.0 if params.tyres.driven_axle == "all" else 0.5 * params.tyres.wheel_inertia
+
+
 def _forces(
     p: VehicleParams, torque: SmoothCurve, converter: SmoothCurve | None, x, u, d, ratio, shift_factor,
     select_piece: bool = False,
@@ -180,12 +195,20 @@ def _forces(
     static_driven = tyres.driven_load_fraction * normal
     limit = positive_part(mu * (static_driven - transfer * (aero + rolling + grade_force)) / (1.0 - mu * transfer))
     force_width = 0.01 * mu * body.mass * GRAVITY
-    traction = smooth_min(drive_force, limit, force_width)
     brake_force = smooth_min(brake * p.brakes.max_force, mu * normal, force_width) * fade
 
-    effective_mass = mass + tyres.wheel_inertia / r**2 + coupled * dl.engine_inertia * (overall / r) ** 2
-    net = traction - aero - rolling - grade_force - brake_force
-    accel = net / effective_mass
+    # With grip the drive force accelerates the vehicle, all wheels and the coupled engine;
+    # with the driven tyres at their limit they slip, and the engine and the driven wheels no
+    # longer load the vehicle: the limit accelerates the vehicle and the undriven wheels.
+    resistance = aero + rolling + grade_force + brake_force
+    grip_mass = mass + tyres.wheel_inertia / r**2 + coupled * dl.engine_inertia * (overall / r) ** 2
+    vehicle_mass = mass + undriven_wheel_inertia(p) / r**2
+    grip_accel = (drive_force - resistance) / grip_mass
+    # The brakes act with the static load shares: the driven wheels' share is held by the tyres' limit.
+    undriven_brake = (1.0 - tyres.driven_load_fraction) * brake_force
+    slip_accel = (limit - aero - rolling - grade_force - undriven_brake) / vehicle_mass
+    accel = smooth_min(grip_accel, slip_accel, force_width / vehicle_mass)
+    traction = vehicle_mass * accel + resistance
     accel = ca.if_else(ca.logic_and(v <= 0, accel < 0), 0.0, accel)
     load_rate = (shift_factor * throttle - load) * (1.0 / eng.torque_time_constant)
     xdot = ca.vertcat(v, accel, load_rate)
@@ -203,7 +226,7 @@ def _forces(
         "wheel_power": traction * v,
         "fuel_rate": fuel_power / p.fuel.lower_heating_value + p.fuel.idle_fuel_rate,
         "acceleration": accel,
-        "effective_mass": effective_mass,
+        "effective_mass": vehicle_mass,
     }
     return xdot, outputs
 

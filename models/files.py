@@ -4,15 +4,24 @@ The rule for a name or path (a vehicle, scenario or study argument, or a referen
 file) is written here once: a text that ends in ``.toml`` or contains ``/`` is a path (a
 reference inside a file is relative to that file's folder), anything else is the name of a
 bundled file.
+
+Input files are read with :func:`read_input_text`: only a regular file of at most
+:data:`MAX_INPUT_BYTES` is read (checked before it is opened, so a device or a FIFO never
+blocks), and it must be UTF-8.
 """
 
 from __future__ import annotations
 
+import os
+import stat
 import tomllib
 from importlib import resources
 from pathlib import Path
 
 from speedmpc.models.errors import InputFileError
+
+MAX_INPUT_BYTES = 10 * 1024 * 1024
+"""Largest input file (vehicle, scenario, study, cycle CSV) that is read [bytes]: 10 MiB."""
 
 
 def looks_like_path(text: str) -> bool:
@@ -55,13 +64,63 @@ def resolve_reference(name: str, base: Path) -> str | Path:
     return base / name if looks_like_path(name) and not Path(name).is_absolute() else name
 
 
-def read_toml(path: Path, error: type[InputFileError]) -> dict:
-    """Parse a TOML file; a missing, unreadable or malformed file raises ``error`` naming it."""
+def read_input_text(path: str | Path, error: type[InputFileError], kind: str | None = None) -> str:
+    """The text of an input file: a regular UTF-8 file of at most :data:`MAX_INPUT_BYTES`.
+
+    Parameters
+    ----------
+    path : str or Path
+    error : type
+        The :class:`~speedmpc.models.errors.InputFileError` raised, naming the file.
+    kind : str, optional
+        What the file is, for the message (``"cycle file"``); default the error's own.
+
+    Raises
+    ------
+    InputFileError
+        ``error`` for a missing file, one that is not a regular file (a folder, a device,
+        a FIFO), one larger than :data:`MAX_INPUT_BYTES`, one that cannot be read, or one
+        that is not UTF-8 (naming the byte offset).
+    """
+    path = Path(path)
+
+    def fail(allowed: str) -> InputFileError:
+        return error(path, "", None, allowed) if kind is None else error(path, "", None, allowed, kind)
+
     try:
-        return tomllib.loads(Path(path).read_text(encoding="utf-8"))
+        info = os.stat(path)
     except FileNotFoundError:
-        raise error(path, "", None, "file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise error(path, "", None, f"cannot be read ({exc})") from None
+        raise fail("file not found") from None
+    except OSError as exc:
+        raise fail(f"cannot be read ({exc.strerror or exc})") from None
+    if not stat.S_ISREG(info.st_mode):
+        raise fail("cannot be read: not a regular file (a folder, device or pipe is not read)")
+    if info.st_size > MAX_INPUT_BYTES:
+        raise fail(
+            f"cannot be read: {info.st_size} bytes, and an input file must be at most {MAX_INPUT_BYTES} bytes "
+            f"({MAX_INPUT_BYTES >> 20} MiB)"
+        )
+    try:
+        with open(path, "rb") as handle:
+            data = handle.read(MAX_INPUT_BYTES + 1)
+    except OSError as exc:
+        raise fail(f"cannot be read ({exc.strerror or exc})") from None
+    if len(data) > MAX_INPUT_BYTES:
+        raise fail(
+            f"cannot be read: an input file must be at most {MAX_INPUT_BYTES} bytes ({MAX_INPUT_BYTES >> 20} MiB)"
+        )
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise fail(
+            f"cannot be read: byte {exc.start} (0x{data[exc.start]:02x}) is not UTF-8 (the file must be UTF-8)"
+        ) from None
+
+
+def read_toml(path: Path, error: type[InputFileError]) -> dict:
+    """Parse a TOML file read by :func:`read_input_text`; any problem raises ``error`` naming the file."""
+    text = read_input_text(path, error)
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise error(path, "", None, f"is not valid TOML ({exc})") from None

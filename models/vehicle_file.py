@@ -236,29 +236,38 @@ def _allows(text):
     return mark
 
 
-@_allows("> 0")
-def _positive(v):
-    return None if v > 0 else "must be > 0"
+def _between(low: float, high: float, low_open: bool = False):
+    """A check that a number lies in ``[low, high]`` (``(low, high]`` with ``low_open``): the physical bounds."""
+    text = f"{'(' if low_open else '['}{low:g}, {high:g}]"
+
+    @_allows(text)
+    def check(v):
+        return None if (v > low if low_open else v >= low) and v <= high else f"must lie in {text}"
+
+    return check
 
 
-@_allows(">= 0")
-def _non_negative(v):
-    return None if v >= 0 else "must be >= 0"
+def _items(low: float, high: float, most: int, shape=None):
+    """A check of a list: at most ``most`` numbers, each in ``[low, high]``, then ``shape`` (its other rules)."""
+    text = f"at most {most} numbers, each in [{low:g}, {high:g}]"
 
+    @_allows("; ".join(x for x in (getattr(shape, "allowed", ""), text) if x))
+    def check(v):
+        problem = shape(v) if shape is not None else None
+        if problem:
+            return problem
+        if len(v) > most:
+            return f"must hold at most {most} numbers"
+        if any(not low <= x <= high for x in v):
+            return f"must all lie in [{low:g}, {high:g}]"
+        return None
 
-@_allows("(0, 1]")
-def _unit_interval(v):
-    return None if 0 < v <= 1 else "must be in (0, 1]"
+    return check
 
 
 @_allows("[0, 1]")
 def _closed_unit_interval(v):
     return None if 0 <= v <= 1 else "must be in [0, 1]"
-
-
-@_allows(">= 1")
-def _at_least_one(v):
-    return None if v >= 1 else "must be >= 1"
 
 
 @_allows("`[at 0 throttle, at full throttle]`, positive, not decreasing")
@@ -322,53 +331,65 @@ _TC_ONLY = 'none; required with `device = "torque_converter"`, not allowed with 
 
 SCHEMA: dict[str, dict[str, _Field]] = {
     "body": {
-        "mass": _Field("number", "kg", check=_positive, meaning="Vehicle mass without payload."),
-        "frontal_area": _Field("number", "m^2", check=_positive, meaning="Frontal area A."),
-        "drag_coefficient": _Field("number", "-", check=_positive, meaning="Aerodynamic drag coefficient C_d."),
-        "rolling_coefficient": _Field(
-            "number", "-", check=_non_negative, meaning="Rolling-resistance coefficient C_r."
+        "mass": _Field("number", "kg", check=_between(50.0, 200e3), meaning="Vehicle mass without payload."),
+        "frontal_area": _Field("number", "m^2", check=_between(0.1, 30.0), meaning="Frontal area A."),
+        "drag_coefficient": _Field(
+            "number", "-", check=_between(0.05, 3.0), meaning="Aerodynamic drag coefficient C_d."
         ),
-        "wheelbase": _Field("number", "m", check=_positive, meaning="Axle-to-axle distance, for load transfer."),
+        "rolling_coefficient": _Field(
+            "number", "-", check=_between(0.0, 0.1), meaning="Rolling-resistance coefficient C_r."
+        ),
+        "wheelbase": _Field(
+            "number", "m", check=_between(0.5, 30.0), meaning="Axle-to-axle distance, for load transfer."
+        ),
         "cg_height": _Field(
-            "number", "m", check=_non_negative, meaning="Height of the centre of gravity, for load transfer."
+            "number", "m", check=_between(0.0, 5.0), meaning="Height of the centre of gravity, for load transfer."
         ),
     },
     "tyres": {
-        "radius": _Field("number", "m", check=_positive, meaning="Static loaded tyre radius r."),
+        "radius": _Field("number", "m", check=_between(0.1, 2.0), meaning="Static loaded tyre radius r."),
         "friction_coefficient": _Field(
-            "number", "-", check=_positive, meaning="Peak tyre-road friction μ: a traction limit, not a resistance."
+            "number",
+            "-",
+            check=_between(0.05, 2.0),
+            meaning="Peak tyre-road friction μ: a traction limit, not a resistance.",
         ),
-        "wheel_inertia": _Field("number", "kg m^2", check=_non_negative, meaning="Sum of the inertias of all wheels."),
+        "wheel_inertia": _Field(
+            "number", "kg m^2", check=_between(0.0, 1000.0), meaning="Sum of the inertias of all wheels."
+        ),
         "driven_axle": _Field("text", choices=("all", "rear", "front"), meaning="Which wheels are driven."),
         "driven_load_fraction": _Field(
             "number",
             "-",
-            check=_unit_interval,
+            check=_between(0.1, 1.0),
             meaning="Static share of the vehicle weight on the driven wheels (sets the traction limit).",
             rule='must be 1 when `driven_axle = "all"`',
         ),
     },
     "driveline": {
         "gear_ratios": _Field(
-            "numbers", "-", check=_ratios, meaning="Gearbox ratios i_g, first gear first; their number is the gears'."
+            "numbers",
+            "-",
+            check=_items(0.1, 30.0, 32, _ratios),
+            meaning="Gearbox ratios i_g, first gear first; their number is the gears'.",
         ),
-        "final_drive": _Field("number", "-", check=_positive, meaning="Final-drive ratio i_f."),
-        "efficiency": _Field("number", "-", check=_unit_interval, meaning="Driveline efficiency η."),
-        "engine_inertia": _Field("number", "kg m^2", check=_non_negative, meaning="Engine (flywheel) inertia."),
+        "final_drive": _Field("number", "-", check=_between(0.5, 20.0), meaning="Final-drive ratio i_f."),
+        "efficiency": _Field("number", "-", check=_between(0.5, 1.0), meaning="Driveline efficiency η."),
+        "engine_inertia": _Field("number", "kg m^2", check=_between(0.0, 50.0), meaning="Engine (flywheel) inertia."),
     },
     "engine": {
         "curve_speeds": _Field(
             "numbers",
             "rpm",
             RPM,
-            check=_increasing(4),
+            check=_items(0.0, 25000.0, 1000, _increasing(4)),
             meaning="Engine speeds of the full-load torque curve's points.",
             rule="first point at most 1.5 x `engine.idle_speed`, last point at `engine.cutoff_speed`",
         ),
         "curve_torques": _Field(
             "numbers",
             "N m",
-            check=_torques,
+            check=_items(0.0, 50000.0, 1000, _torques),
             meaning="Full-load torque at `curve_speeds`.",
             rule="as many points as `engine.curve_speeds`, one positive, the last (the cut-off) 0",
         ),
@@ -376,35 +397,45 @@ SCHEMA: dict[str, dict[str, _Field]] = {
             "number",
             "rpm",
             RPM,
-            check=_non_negative,
+            check=_between(0.0, 25000.0),
             meaning="Curve points at or above this speed are reconstructed (from rated data), not measured; "
             "the lowest curve speed means all are.",
         ),
         "max_fit_deviation": _Field(
             "number",
             "N m",
-            check=_positive,
+            check=_between(0.0, 5000.0, low_open=True),
             meaning="Largest allowed deviation of the smoothed torque curve from the curve points.",
         ),
         "idle_speed": _Field(
             "number",
             "rpm",
             RPM,
-            check=_positive,
+            check=_between(100.0, 5000.0),
             meaning="Idle speed: the engine never runs slower.",
             rule="below `engine.cutoff_speed`",
         ),
         "cutoff_speed": _Field(
-            "number", "rpm", RPM, check=_positive, meaning="Cut-off (rev-limiter) speed: no torque above it."
+            "number",
+            "rpm",
+            RPM,
+            check=_between(500.0, 25000.0),
+            meaning="Cut-off (rev-limiter) speed: no torque above it.",
         ),
         "friction_torque_idle": _Field(
-            "number", "N m", check=_non_negative, meaning="Engine drag torque at closed throttle, at idle."
+            "number", "N m", check=_between(0.0, 10000.0), meaning="Engine drag torque at closed throttle, at idle."
         ),
         "friction_torque_cutoff": _Field(
-            "number", "N m", check=_non_negative, meaning="Engine drag torque at closed throttle, at the cut-off speed."
+            "number",
+            "N m",
+            check=_between(0.0, 10000.0),
+            meaning="Engine drag torque at closed throttle, at the cut-off speed.",
         ),
         "torque_time_constant": _Field(
-            "number", "s", check=_positive, meaning="First-order time constant of the torque build-up (turbo lag)."
+            "number",
+            "s",
+            check=_between(0.01, 10.0),
+            meaning="First-order time constant of the torque build-up (turbo lag).",
         ),
     },
     "launch": {
@@ -415,14 +446,14 @@ SCHEMA: dict[str, dict[str, _Field]] = {
             "number",
             "rpm",
             RPM,
-            check=_positive,
+            check=_between(100.0, 25000.0),
             meaning="Engine speed held while the launch device slips, at full throttle (converter stall speed).",
             rule="between `engine.idle_speed` and `engine.cutoff_speed`",
         ),
         "speed_ratio": _Field(
             "numbers",
             "-",
-            check=_speed_ratio,
+            check=_items(0.0, 1.0, 100, _speed_ratio),
             required=False,
             meaning="Torque-converter speed ratios (turbine / pump speed).",
             default_note=_TC_ONLY,
@@ -430,7 +461,7 @@ SCHEMA: dict[str, dict[str, _Field]] = {
         "torque_ratio": _Field(
             "numbers",
             "-",
-            check=_positive_list,
+            check=_items(0.01, 10.0, 100, _positive_list),
             required=False,
             meaning="Torque-converter torque ratios at `speed_ratio`.",
             rule="as many numbers as `launch.speed_ratio`",
@@ -439,7 +470,7 @@ SCHEMA: dict[str, dict[str, _Field]] = {
         "start_gear": _Field(
             "integer",
             "-",
-            check=_at_least_one,
+            check=_between(1, 32),
             meaning="Gear engaged at standstill (1: first gear).",
             rule="at most the number of gears",
         ),
@@ -449,7 +480,7 @@ SCHEMA: dict[str, dict[str, _Field]] = {
             "numbers",
             "rpm",
             RPM,
-            check=_pair_non_decreasing_positive,
+            check=_items(100.0, 25000.0, 2, _pair_non_decreasing_positive),
             meaning="Engine speed that triggers an upshift, at 0 and at full throttle.",
             rule="above `engine.idle_speed`, at most `engine.cutoff_speed`",
         ),
@@ -457,12 +488,12 @@ SCHEMA: dict[str, dict[str, _Field]] = {
             "numbers",
             "rpm",
             RPM,
-            check=_pair_non_decreasing_positive,
+            check=_items(100.0, 25000.0, 2, _pair_non_decreasing_positive),
             meaning="Engine speed that triggers a downshift, at 0 and at full throttle.",
             rule="at least `engine.idle_speed`, below the upshift speed x the largest ratio step (no chatter)",
         ),
         "shift_duration": _Field(
-            "number", "s", check=_non_negative, meaning="Time during which traction is reduced at a shift."
+            "number", "s", check=_between(0.0, 5.0), meaning="Time during which traction is reduced at a shift."
         ),
         "shift_torque_factor": _Field(
             "number",
@@ -470,26 +501,33 @@ SCHEMA: dict[str, dict[str, _Field]] = {
             check=_closed_unit_interval,
             meaning="Share of the engine torque demand kept during a shift (0: full interruption).",
         ),
-        "min_time_in_gear": _Field("number", "s", check=_non_negative, meaning="Shortest time between two shifts."),
+        "min_time_in_gear": _Field(
+            "number", "s", check=_between(0.0, 60.0), meaning="Shortest time between two shifts."
+        ),
     },
     "brakes": {
         "max_force": _Field(
-            "number", "N", check=_positive, meaning="Brake force at full pedal, before the tyre-friction limit."
+            "number",
+            "N",
+            check=_between(100.0, 2e6),
+            meaning="Brake force at full pedal, before the tyre-friction limit.",
         ),
     },
     "fuel": {
-        "lower_heating_value": _Field("number", "J/kg", check=_positive, meaning="Lower heating value of the fuel."),
-        "density": _Field("number", "kg/m^3", check=_positive, meaning="Fuel density."),
+        "lower_heating_value": _Field(
+            "number", "J/kg", check=_between(1e6, 1.5e8), meaning="Lower heating value of the fuel."
+        ),
+        "density": _Field("number", "kg/m^3", check=_between(0.05, 2000.0), meaning="Fuel density."),
         "indicated_efficiency": _Field(
             "number",
             "-",
-            check=_unit_interval,
+            check=_between(0.05, 0.8),
             meaning="Indicated efficiency of the engine (fuel power = indicated power / this).",
         ),
         "idle_fuel_rate": _Field(
             "number",
             "kg/s",
-            check=_non_negative,
+            check=_between(0.0, 0.1),
             meaning="Fuel mass flow at idle, always burnt (overrun fuel cut is not modelled).",
         ),
     },

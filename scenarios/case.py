@@ -14,6 +14,10 @@ import numpy as np
 from speedmpc.models.checks import require_positive
 from speedmpc.models.simulate import Profile
 
+MAX_SAMPLES = 10_000_000
+"""Most controller samples of one run (``duration / sample_time``): the closed loop stores
+every sample's state, so a run is refused beyond this (about 1.3 GB of series)."""
+
 
 @dataclass(frozen=True)
 class ComfortLimits:

@@ -9,6 +9,9 @@ columns ``time_s,speed_kmh`` and optionally ``grade_pct``.
 from __future__ import annotations
 
 import csv
+import importlib
+import io
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -16,6 +19,7 @@ import numpy as np
 
 from speedmpc.models.constants import KMH
 from speedmpc.models.errors import InputFileError
+from speedmpc.models.files import read_input_text
 
 ECE15 = (
     (0, 0),
@@ -72,6 +76,23 @@ EUDC = (
 )
 """Extra-urban driving cycle breakpoints (time [s], speed [km/h])."""
 WLTC_CLASSES = ("class1", "class2", "class3a", "class3b")
+_WLTC_TABLES = {
+    "class1": ("class1", "class_data"),
+    "class2": ("class2", "class_data"),
+    "class3a": ("class3", "class_data_a"),
+    "class3b": ("class3", "class_data_b"),
+}
+"""Module of ``wltp.cycles`` and table function of each WLTC class."""
+_NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?", re.ASCII)
+"""A decimal number as a CSV cell must write it (ASCII digits; no ``_`` separators, ``nan``, ``inf`` or hex)."""
+
+
+def _cell_number(text: str) -> float:
+    """The number of a CSV cell (surrounding blanks allowed), strictly a decimal; else ``ValueError``."""
+    text = text.strip()
+    if not _NUMBER.fullmatch(text):
+        raise ValueError(text)
+    return float(text)
 
 
 @dataclass(frozen=True)
@@ -119,23 +140,26 @@ def nedc() -> Cycle:
 
 
 def wltc(wltc_class: str) -> Cycle:
-    """A WLTC class from the optional ``wltp`` package.
+    """A WLTC class (1 Hz, km/h in the tables) from the optional ``wltp`` package's ``wltp.cycles``.
+
+    Class 3a is for vehicles with a top speed below 120 km/h, 3b for the others (the two
+    differ in the extra-high phase).
 
     Raises
     ------
     ImportError
-        With the install command, if ``wltp`` is not installed.
+        If ``wltp`` is not installed (the message has the install command and the import error).
     """
     if wltc_class not in WLTC_CLASSES:
         raise ValueError(f"wltc: class {wltc_class!r}: must be one of {list(WLTC_CLASSES)}")
+    module, table = _WLTC_TABLES[wltc_class]
     try:
-        from wltp import datamodel
+        data = getattr(importlib.import_module(f"wltp.cycles.{module}"), table)()
     except ImportError as exc:
-        raise ImportError("WLTC cycles need the optional package 'wltp': pip install 'speedmpc[wltp]'") from exc
-    classes = datamodel.get_class_names() if hasattr(datamodel, "get_class_names") else None
-    if classes is not None and wltc_class not in classes:
-        raise ValueError(f"wltc: class {wltc_class!r} not in this wltp version ({classes})")
-    speed_kmh = np.asarray(datamodel.get_class_v_cycle(wltc_class), dtype=float)
+        raise ImportError(
+            f"WLTC cycles need the optional package 'wltp' (pip install 'speedmpc[wltp]'): {exc}"
+        ) from exc
+    speed_kmh = np.asarray(data["cycle"], dtype=float)
     return Cycle(f"WLTC {wltc_class}", np.arange(len(speed_kmh), dtype=float), speed_kmh * KMH)
 
 
@@ -148,11 +172,11 @@ def load_cycle_csv(path: str | Path) -> Cycle:
         Naming the file, the row and column, the value and what is allowed.
     """
     path = Path(path)
+    text = read_input_text(path, InputFileError, "cycle file")
     try:
-        with path.open(newline="", encoding="utf-8") as handle:
-            rows = list(csv.reader(handle))
-    except OSError as exc:
-        raise InputFileError(path, "", None, f"cannot be read ({exc.strerror})", kind="cycle file") from None
+        rows = list(csv.reader(io.StringIO(text, newline="")))
+    except csv.Error as exc:
+        raise InputFileError(path, "", None, f"is not a valid CSV file ({exc})", "cycle file") from None
     if not rows:
         raise InputFileError(path, "", None, "is empty; expected a header time_s,speed_kmh[,grade_pct]", "cycle file")
     header = [h.strip() for h in rows[0]]
@@ -168,9 +192,11 @@ def load_cycle_csv(path: str | Path) -> Cycle:
         if len(row) != len(header):
             raise InputFileError(path, f"row {number}", ",".join(row), f"must have {len(header)} columns", "cycle file")
         try:
-            values.append([float(x) for x in row])
+            values.append([_cell_number(x) for x in row])
         except ValueError:
-            raise InputFileError(path, f"row {number}", ",".join(row), "must hold numbers", "cycle file") from None
+            raise InputFileError(
+                path, f"row {number}", ",".join(row), "must hold decimal numbers (such as 80 or 8.5e1)", "cycle file"
+            ) from None
     data = np.array(values)
     if len(data) < 2:
         raise InputFileError(path, "", len(data), "must hold at least 2 rows of data", "cycle file")

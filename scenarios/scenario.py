@@ -49,7 +49,7 @@ from speedmpc.models.files import bundled_names, bundled_or_given_path, looks_li
 from speedmpc.models.params import VehicleParams
 from speedmpc.models.simulate import Profile
 from speedmpc.models.vehicle_file import FieldDoc, bundled_vehicle_names, load_vehicle, table_keys
-from speedmpc.scenarios.case import ComfortLimits, DrivingCase
+from speedmpc.scenarios.case import MAX_SAMPLES, ComfortLimits, DrivingCase
 from speedmpc.scenarios.cycles import WLTC_CLASSES, Cycle, load_cycle_csv, nedc, wltc
 from speedmpc.scenarios.errors import ScenarioFileError
 
@@ -63,9 +63,12 @@ def is_heavy(vehicle: VehicleParams) -> bool:
     """Whether a vehicle counts as a truck (default comfort limits, LPF and SUMO vType defaults)."""
     return vehicle.body.mass > HEAVY_VEHICLE_MASS
 MAX_DURATION = 7 * 86400.0
+"""Longest simulated time [s] (a week); times in a file (steps, ramps, wind) are at most this too."""
+MAX_POSITION = 1e7
+"""Largest position or road length [m] in a file (10 000 km)."""
 _ONE_REFERENCE = "one of the reference types"
-_SPEED_PAIRS = "time >= 0 s, strictly increasing; speed in [0, 300] km/h"
-_ZONE_PAIRS = "distance >= 0 m, strictly increasing; speed in [1, 300] km/h"
+_SPEED_PAIRS = f"time in [0, {MAX_DURATION:g}] s, strictly increasing; speed in [0, 300] km/h"
+_ZONE_PAIRS = f"distance in [0, {MAX_POSITION:g}] m, strictly increasing; speed in [1, 300] km/h"
 
 
 def _comfort_default(name: str) -> str:
@@ -89,7 +92,16 @@ FIELDS = (
         required=False,
         default="closed_loop",
     ),
-    FieldDoc("duration", "Simulated time.", unit="s", low=0.0, high=MAX_DURATION, low_open=True),
+    FieldDoc(
+        "duration",
+        "Simulated time.",
+        unit="s",
+        allowed=f"at least one `sample_time` (closed loop) or one plant step 0.01 s (open loop); "
+        f"at most {MAX_SAMPLES:,} samples of `sample_time`",
+        low=0.0,
+        high=MAX_DURATION,
+        low_open=True,
+    ),
     FieldDoc(
         "sample_time",
         "Controller sample time.",
@@ -110,7 +122,7 @@ FIELDS = (
         required=False,
         default=0.0,
         low=0.0,
-        high=1e7,
+        high=MAX_POSITION,
     ),
     FieldDoc(
         "payload_kg", "Payload added to the vehicle mass.", unit="kg", required=False, default=0.0, low=0.0, high=1e5
@@ -174,7 +186,7 @@ FIELDS = (
         "reference.repeat",
         "How many times the cycle is driven back to back.",
         kind="integer",
-        allowed="only with `cycle`",
+        allowed=f"only with `cycle`; the repeated cycle at most {MAX_SAMPLES:,} points",
         required=False,
         default=1,
         low=1,
@@ -193,7 +205,7 @@ FIELDS = (
         "Grade breakpoints `[[distance, grade], ...]`, linear in between.",
         kind="pairs",
         unit="m, %",
-        allowed="distance >= 0 m, strictly increasing; grade in [-30, 30] %",
+        allowed=f"distance in [0, {MAX_POSITION:g}] m, strictly increasing; grade in [-30, 30] %",
         required=False,
         default_note="0 % everywhere",
     ),
@@ -202,7 +214,7 @@ FIELDS = (
         "Road pieces `[[length, grade], ...]` one after the other, each of constant grade (5 m transitions).",
         kind="pairs",
         unit="m, %",
-        allowed="length > 0 m; grade in [-30, 30] %",
+        allowed=f"length > 0 m, all lengths together at most {MAX_POSITION:g} m; grade in [-30, 30] %",
         required=False,
         default_note="0 % everywhere",
     ),
@@ -219,7 +231,7 @@ FIELDS = (
         "`headwind_mps` is then ignored.",
         kind="pairs",
         unit="s, m/s",
-        allowed="time >= 0 s, strictly increasing; headwind in [-60, 60] m/s",
+        allowed=f"time in [0, {MAX_DURATION:g}] s, strictly increasing; headwind in [-60, 60] m/s",
         required=False,
         default_note="`headwind_mps`",
     ),
@@ -244,7 +256,7 @@ FIELDS = (
         "Limit zones `[[distance, limit], ...]`: each limit holds from its distance on.",
         kind="pairs",
         unit="m, km/h",
-        allowed="distance >= 0 m, strictly increasing; limit in [1, 300] km/h",
+        allowed=f"distance in [0, {MAX_POSITION:g}] m, strictly increasing; limit in [1, 300] km/h",
     ),
     FieldDoc(
         "comfort",
@@ -468,7 +480,18 @@ class _Reader:
             self.fail(dotted, value, f"must be one of {list(choices)}")
         return value
 
-    def pairs(self, table, dotted, x_name, y_name, x_low=-math.inf, y_low=-math.inf, y_high=math.inf, increasing=True):
+    def pairs(
+        self,
+        table,
+        dotted,
+        x_name,
+        y_name,
+        x_low=-math.inf,
+        y_low=-math.inf,
+        y_high=math.inf,
+        increasing=True,
+        x_high=math.inf,
+    ):
         key = dotted.split(".")[-1]
         value = table.get(key)
         if not isinstance(value, list) or not value:
@@ -481,8 +504,9 @@ class _Reader:
                 or not all(is_finite_real(x) for x in pair)
             ):
                 self.fail(f"{dotted}[{i}]", pair, f"must be a pair of finite numbers [{x_name}, {y_name}]")
-            if pair[0] < x_low:
-                self.fail(f"{dotted}[{i}]", pair, f"{x_name} must be >= {x_low:g}")
+            if not x_low <= pair[0] <= x_high:
+                bound = f"must be >= {x_low:g}" if x_high == math.inf else f"must lie in [{x_low:g}, {x_high:g}]"
+                self.fail(f"{dotted}[{i}]", pair, f"{x_name} {bound}")
             if not y_low <= pair[1] <= y_high:
                 self.fail(f"{dotted}[{i}]", pair, f"{y_name} must lie in [{y_low:g}, {y_high:g}]")
             out.append((float(pair[0]), float(pair[1])))
@@ -502,6 +526,11 @@ def _steps_profile(points, eps=0.01):
     return Profile(tuple(xs), tuple(ys))
 
 
+def cycle_file(name: str, base: Path) -> Path | None:
+    """The CSV file a ``reference.cycle`` value names (relative to the scenario's folder ``base``), else ``None``."""
+    return base / name if isinstance(name, str) and name.endswith(".csv") else None
+
+
 def _cycle(reader, ref, base: Path) -> Cycle:
     name = reader.text(ref, "reference.cycle")
     if name == "NEDC":
@@ -514,9 +543,8 @@ def _cycle(reader, ref, base: Path) -> Cycle:
             return wltc(wltc_class)
         except ImportError as exc:
             reader.fail("reference.cycle", name, str(exc))
-    if name.endswith(".csv"):
-        csv_path = Path(name) if Path(name).is_absolute() else base / name
-        return load_cycle_csv(csv_path)
+    if cycle_file(name, base) is not None:
+        return load_cycle_csv(cycle_file(name, base))
     reader.fail("reference.cycle", name, "must be 'NEDC', 'WLTC <class>' or the path of a CSV file")
 
 
@@ -540,6 +568,17 @@ def parse_scenario(raw: dict, path: str | Path = "<memory>") -> Scenario:
     sample_time = r.field(raw, "sample_time")
     if abs(round(sample_time / 0.01) * 0.01 - sample_time) > 1e-9:
         r.fail("sample_time", sample_time, "must be a multiple of the plant step 0.01 s")
+    shortest = sample_time if kind == "closed_loop" else 0.01
+    if duration < shortest - 1e-9:
+        what = f"one sample_time ({sample_time:g} s)" if kind == "closed_loop" else "one plant step (0.01 s)"
+        r.fail("duration", duration, f"must be at least {what}: a shorter run never advances the plant")
+    if duration / sample_time > MAX_SAMPLES:
+        r.fail(
+            "duration",
+            duration,
+            f"with sample_time = {sample_time:g} s this is {duration / sample_time:,.0f} samples: at most "
+            f"{MAX_SAMPLES:,} samples per run (shorten the duration or raise sample_time)",
+        )
     speed0 = r.field(raw, "initial_speed_kmh") * KMH
     position0 = r.field(raw, "initial_position_m")
     payload = r.field(raw, "payload_kg")
@@ -549,7 +588,9 @@ def parse_scenario(raw: dict, path: str | Path = "<memory>") -> Scenario:
         r.fail("road", sorted(road), "give either 'grade' (by distance) or 'pieces' (lengths), not both")
     cycle = None
     if "grade" in road:
-        points = r.pairs(road, "road.grade", "distance m", "grade %", x_low=0.0, y_low=-30.0, y_high=30.0)
+        points = r.pairs(
+            road, "road.grade", "distance m", "grade %", x_low=0.0, y_low=-30.0, y_high=30.0, x_high=MAX_POSITION
+        )
         grade = Profile(tuple(p[0] for p in points), tuple(math.atan(p[1] / 100) for p in points))
     elif "pieces" in road:
         pieces = r.pairs(
@@ -557,6 +598,8 @@ def parse_scenario(raw: dict, path: str | Path = "<memory>") -> Scenario:
         )
         if any(length <= 0 for length, _ in pieces):
             r.fail("road.pieces", [list(p) for p in pieces], "every length must be > 0 m")
+        if sum(length for length, _ in pieces) > MAX_POSITION:
+            r.fail("road.pieces", [list(p) for p in pieces], f"the lengths must add up to at most {MAX_POSITION:g} m")
         xs, ys, s = [], [], 0.0
         for length, pct in pieces:  # constant grade per piece, 5 m transitions
             xs += [s, s + length - 5.0 if length > 10 else s + 0.5 * length]
@@ -568,7 +611,16 @@ def parse_scenario(raw: dict, path: str | Path = "<memory>") -> Scenario:
 
     wind_table = r.table(raw, "wind", table_keys(FIELDS, "wind"))
     if "headwind" in wind_table:
-        points = r.pairs(wind_table, "wind.headwind", "time s", "headwind m/s", x_low=0.0, y_low=-60.0, y_high=60.0)
+        points = r.pairs(
+            wind_table,
+            "wind.headwind",
+            "time s",
+            "headwind m/s",
+            x_low=0.0,
+            y_low=-60.0,
+            y_high=60.0,
+            x_high=MAX_DURATION,
+        )
         wind = Profile(tuple(p[0] for p in points), tuple(p[1] for p in points))
     else:
         wind = Profile.constant(r.field(wind_table, "wind.headwind_mps"))
@@ -577,7 +629,14 @@ def parse_scenario(raw: dict, path: str | Path = "<memory>") -> Scenario:
     speed_limit = None
     if limit_table:
         zones = r.pairs(
-            limit_table, "speed_limit.zones", "distance m", "limit km/h", x_low=0.0, y_low=1.0, y_high=300.0
+            limit_table,
+            "speed_limit.zones",
+            "distance m",
+            "limit km/h",
+            x_low=0.0,
+            y_low=1.0,
+            y_high=300.0,
+            x_high=MAX_POSITION,
         )
         speed_limit = _steps_profile([(s, v * KMH) for s, v in zones], eps=1.0)
 
@@ -596,7 +655,14 @@ def parse_scenario(raw: dict, path: str | Path = "<memory>") -> Scenario:
             speed_ref = Profile.constant(r.field(ref, "reference.speed_kmh") * KMH)
         elif kind_of_ref in ("steps", "ramps"):
             points = r.pairs(
-                ref, f"reference.{kind_of_ref}", "time s", "speed km/h", x_low=0.0, y_low=0.0, y_high=300.0
+                ref,
+                f"reference.{kind_of_ref}",
+                "time s",
+                "speed km/h",
+                x_low=0.0,
+                y_low=0.0,
+                y_high=300.0,
+                x_high=MAX_DURATION,
             )
             si = [(t, v * KMH) for t, v in points]
             speed_ref = (
@@ -605,7 +671,16 @@ def parse_scenario(raw: dict, path: str | Path = "<memory>") -> Scenario:
                 else Profile(tuple(p[0] for p in si), tuple(p[1] for p in si))
             )
         elif kind_of_ref == "zones":
-            zones = r.pairs(ref, "reference.zones", "distance m", "speed km/h", x_low=0.0, y_low=1.0, y_high=300.0)
+            zones = r.pairs(
+                ref,
+                "reference.zones",
+                "distance m",
+                "speed km/h",
+                x_low=0.0,
+                y_low=1.0,
+                y_high=300.0,
+                x_high=MAX_POSITION,
+            )
             speed_ref, by_position = _steps_profile([(s, v * KMH) for s, v in zones], eps=1.0), True
         else:
             cycle = _cycle(r, ref, base)
@@ -613,6 +688,13 @@ def parse_scenario(raw: dict, path: str | Path = "<memory>") -> Scenario:
             repeat = ref.get("repeat", spec.default)
             if isinstance(repeat, bool) or not isinstance(repeat, int) or not spec.low <= repeat <= spec.high:
                 r.fail("reference.repeat", repeat, f"must be an integer in [{spec.low:g}, {spec.high:g}]")
+            if repeat * len(cycle.time) > MAX_SAMPLES:
+                r.fail(
+                    "reference.repeat",
+                    repeat,
+                    f"{repeat} x {len(cycle.time)} cycle points: the repeated cycle must hold at most "
+                    f"{MAX_SAMPLES:,} points",
+                )
             times = np.concatenate([cycle.time[(1 if i else 0) :] + i * cycle.duration for i in range(repeat)])
             speeds = np.concatenate([cycle.speed[(1 if i else 0) :] for i in range(repeat)])
             speed_ref = Profile(tuple(times), tuple(speeds))

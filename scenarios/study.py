@@ -68,6 +68,7 @@ from speedmpc.scenarios.scenario import (
     CONTROLLERS,
     FIELD_BY_NAME,
     Scenario,
+    cycle_file,
     parse_scenario,
     scenario_path,
 )
@@ -241,7 +242,10 @@ class RunSpec:
         The swept parameters of this run (file units), for tables and plots.
     key : str
         Hash of everything that determines the result (scenario content, vehicle changes,
-        controller): the run's name in the results store.
+        controller, content of the files the run reads): the run's name in the results store.
+    dependencies : dict
+        The files the run reads besides its scenario content (:func:`run_dependencies`):
+        role (``"vehicle"``, ``"cycle"``) to ``{"path": ..., "sha256": ...}``.
     """
 
     part: int
@@ -251,6 +255,7 @@ class RunSpec:
     controller: str
     parameters: dict
     key: str
+    dependencies: dict = dataclasses.field(default_factory=dict)
 
     def scenario(self) -> Scenario:
         """The validated scenario of this run (vehicle changes applied)."""
@@ -282,9 +287,56 @@ def study_path(name_or_path: str | Path) -> Path:
     return bundled_or_given_path(name_or_path, "speedmpc.scenarios", "studies", StudyFileError, "study")
 
 
-def run_key(scenario_raw: dict, vehicle_changes: dict, controller: str) -> str:
-    """Hash (SHA-256, 16 hex digits) of what determines a run's result."""
+def file_sha256(path: str | Path) -> str:
+    """SHA-256 (hex) of a file's bytes."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def run_dependencies(scenario: Scenario, cycle: str | None = None, digests: dict | None = None) -> dict:
+    """The files a run reads besides its scenario content, with the SHA-256 of their bytes.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The run's validated scenario (its vehicle file is ``scenario.vehicle.source_file``).
+    cycle : str, optional
+        The scenario's ``reference.cycle`` value; a CSV cycle file is a dependency.
+    digests : dict, optional
+        Path to digest, reused for files shared by many runs (filled in here).
+
+    Returns
+    -------
+    dict
+        Role (``"vehicle"``, ``"cycle"``) to ``{"path": str, "sha256": str}``.
+    """
+    digests = {} if digests is None else digests
+    files = {"vehicle": Path(scenario.vehicle.source_file), "cycle": cycle_file(cycle, Path(scenario.path).parent)}
+    dependencies = {}
+    for role, path in files.items():
+        if path is None:
+            continue
+        name = str(path.resolve())
+        if name not in digests:
+            digests[name] = file_sha256(name)
+        dependencies[role] = {"path": name, "sha256": digests[name]}
+    return dependencies
+
+
+def run_key(scenario_raw: dict, vehicle_changes: dict, controller: str, dependencies: dict | None = None) -> str:
+    """Hash (SHA-256, 16 hex digits) of what determines a run's result.
+
+    The scenario content (the base scenario file's parsed content with the parameters
+    applied), the vehicle changes, the controller and the content (not the path) of every
+    file of ``dependencies`` (:func:`run_dependencies`): changing a referenced file changes
+    the key of exactly the runs that read it.
+    """
     content = {"scenario": scenario_raw, "vehicle": vehicle_changes, "controller": controller}
+    if dependencies:
+        content["files"] = {role: entry["sha256"] for role, entry in dependencies.items()}
     text = json.dumps(content, sort_keys=True, separators=(",", ":"), default=str)
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
 
@@ -503,18 +555,25 @@ def _part(path, index, part, top_controllers, duration, check_scenario) -> list[
     if len(points) * len(controllers) > MAX_RUNS:
         _fail(path, field, len(points), f"expands to more than {MAX_RUNS} runs")
     runs = []
+    digests: dict[str, str] = {}
     for point in points:
         scenario_raw, vehicle_changes = apply_parameters(base, point, Path(path).parent)
+        where = "grid" if not set(point) - set(_flatten(grid)) else "monte_carlo.draw"
         try:
             scenario = build_scenario(scenario_raw, str(base_path), vehicle_changes)
             if check_scenario is not None:
                 check_scenario(scenario)
         except (ScenarioFileError, VehicleFileError) as exc:
-            where = "grid" if not set(point) - set(_flatten(grid)) else "monte_carlo.draw"
             _fail(path, f"{field}.{where}", point, f"makes the scenario invalid: {exc}")
+        try:
+            dependencies = run_dependencies(scenario, scenario_raw.get("reference", {}).get("cycle"), digests)
+        except OSError as exc:
+            _fail(path, f"{field}.{where}", point, f"a file of its scenario cannot be read ({exc})")
         for controller in controllers:
-            key = run_key(scenario_raw, vehicle_changes, controller)
-            runs.append(RunSpec(index, scenario_raw, str(base_path), vehicle_changes, controller, point, key))
+            key = run_key(scenario_raw, vehicle_changes, controller, dependencies)
+            runs.append(
+                RunSpec(index, scenario_raw, str(base_path), vehicle_changes, controller, point, key, dependencies)
+            )
     return runs
 
 

@@ -11,7 +11,7 @@ import matplotlib.figure
 import pytest
 
 from speedmpc.models.vehicle_file import bundled_vehicle_names
-from speedmpc.mpc.atomic import atomic_path, save_figure, write_text
+from speedmpc.mpc.atomic import MANIFEST, atomic_path, save_figure, write_text
 from speedmpc.mpc.cli import main
 from speedmpc.mpc.cli.progress import ProgressBar
 from speedmpc.mpc.reporting.runs import write_compare
@@ -23,7 +23,7 @@ from speedmpc.scenarios.scenario import bundled_scenario_names, dumps, load_scen
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 PNG_END = b"IEND\xaeB`\x82"
 FIGURES = ["speed.png", "acceleration.png", "throttle_brake.png", "gear.png", "engine_speed.png"]
-RUN_FILES = {"mpc.csv", "pi.csv", "lpf.csv", "metrics.csv", "metrics.json", "summary.md", *FIGURES}
+RUN_FILES = {"mpc.csv", "pi.csv", "lpf.csv", "metrics.csv", "metrics.json", "summary.md", *FIGURES, MANIFEST}
 
 
 def _short_scenario(folder: Path, name: str, duration: float = 3.0) -> Path:
@@ -57,6 +57,8 @@ def _assert_complete(path: Path) -> None:
     elif path.suffix == ".png":
         data = path.read_bytes()
         assert data.startswith(PNG_SIGNATURE) and data.endswith(PNG_END), path
+    elif path.name == MANIFEST:
+        assert json.loads(path.read_text(encoding="utf-8"))["files"], path
     elif path.suffix == ".md":
         assert path.read_text(encoding="utf-8").endswith("\n"), path
     else:
@@ -65,7 +67,7 @@ def _assert_complete(path: Path) -> None:
 
 def _assert_no_leftovers(folder: Path) -> None:
     names = [p.name for p in folder.rglob("*")]
-    assert not [n for n in names if n.endswith(".tmp") or n.startswith(".")], names
+    assert not [n for n in names if n.endswith(".tmp") or (n.startswith(".") and n != MANIFEST)], names
 
 
 @pytest.fixture(scope="module")
@@ -106,13 +108,13 @@ def test_run_writes_every_output(short_run, capsys):
 def test_run_metrics_files(short_run):
     _, out, _ = short_run
     rows = _read_csv(out / "metrics.csv")
-    assert rows[0] == ["controller", *METRIC_NAMES]
+    assert rows[0] == ["controller", *METRIC_NAMES, "status"]
     assert [row[0] for row in rows[1:]] == ["mpc", "pi", "lpf"]
     data = json.loads((out / "metrics.json").read_text(encoding="utf-8"))
     assert data["scenario"] == "short_car_steps" and data["vehicle"]
     assert [c["controller"] for c in data["controllers"]] == ["mpc", "pi", "lpf"]
     for entry in data["controllers"]:
-        assert set(entry) == {"controller", *METRIC_NAMES}
+        assert set(entry) == {"controller", *METRIC_NAMES, "status"} and entry["status"] == "finished"
         assert isinstance(entry["rms_speed_error_mps"], float)
 
 
@@ -182,7 +184,7 @@ def test_run_open_loop_thesis_scenario(tmp_path, capsys):
     scenario = load_scenario("thesis_car_ranged")
     labels = [f"{a:g}-{b:g}" for a, b in scenario.raw["open_loop"]["ranges_kmh"]]
     expected = {f"plant_{x}.csv" for x in labels} | {f"lpf_{x}.csv" for x in labels}
-    expected |= {"summary.md", "speed_acceleration.png"}
+    expected |= {"summary.md", "speed_acceleration.png", MANIFEST}
     assert {p.name for p in out.iterdir()} == expected
     for file in out.iterdir():
         _assert_complete(file)
@@ -234,10 +236,11 @@ def test_cli_compare_with_scenario_files(tmp_path, capsys):
         "compare.csv",
         "compare.md",
         "compare.png",
+        MANIFEST,
         "short_car_steps",
         "short_truck_steps",
     }
-    assert {p.name for p in (out / "short_car_steps").iterdir()} == RUN_FILES - {"mpc.csv"}
+    assert {p.name for p in (out / "short_car_steps").iterdir()} == RUN_FILES - {"mpc.csv", MANIFEST}
     assert [row[2] for row in _read_csv(out / "compare.csv")[1:]] == ["pi", "lpf", "pi", "lpf"]
     _assert_no_leftovers(out)
     assert "wrote 3 comparison files and 2 scenario folders" in capsys.readouterr().out
@@ -307,7 +310,7 @@ def test_interrupt_while_saving_figures_leaves_only_complete_files(tmp_path, mon
     assert main(["run", str(path), "--out", str(out)]) == 130
     assert "interrupted" in capsys.readouterr().err
     files = {p.name for p in out.iterdir()}
-    assert {"mpc.csv", "pi.csv", "lpf.csv", "metrics.csv", "metrics.json", "summary.md"} <= files
+    assert {"mpc.csv", "pi.csv", "lpf.csv", "metrics.csv", "metrics.json", "summary.md", MANIFEST} <= files
     assert len([f for f in files if f.endswith(".png")]) == 2
     assert files <= RUN_FILES
     _assert_no_leftovers(out)
@@ -342,7 +345,7 @@ def test_interrupt_during_the_simulation_writes_nothing(tmp_path, monkeypatch, c
     monkeypatch.setattr(ProgressBar, "__call__", interrupted)
     assert main(["run", str(path), "--out", str(out)]) == 130
     assert "interrupted" in capsys.readouterr().err
-    assert not out.exists() or not any(out.iterdir())
+    assert not out.exists() or not [p for p in out.iterdir() if p.name != MANIFEST]
 
 
 @pytest.mark.parametrize("error", [RuntimeError("disk on fire"), KeyboardInterrupt()])

@@ -206,7 +206,7 @@ def test_a_malformed_file_through_the_console_script_prints_no_traceback(kind, t
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--workers", "0"], "--workers 0: must be an integer >= 1"),
+    (["--workers", "0"], "--workers 0: must be an integer in [1, 256]"),
 ])
 def test_bad_sweep_arguments_are_one_clear_error(tmp_path, capsys, argv, message):
     path = tmp_path / "study.toml"

@@ -69,7 +69,7 @@ def test_inspect_a_users_vehicle_file(tmp_path, capsys):
     times = {}
     for name in ("car", "heavy"):
         files = {p.name for p in (tmp_path / name).iterdir()}
-        assert files == {"inspect.md", "engine_curve.csv", "traction.csv", "inspect.png"}
+        assert files == {"inspect.md", "engine_curve.csv", "traction.csv", "inspect.png", ".speedmpc-outputs.json"}
         row = next(line for line in (tmp_path / name / "inspect.md").read_text().splitlines() if "0-100" in line)
         times[name] = float(row.split("|")[2])
         rows = list(csv.reader(open(tmp_path / name / "traction.csv", encoding="utf-8")))

@@ -115,11 +115,17 @@ def _reference(model, x, u, d, ratio, shift):
     limit = np.maximum(mu * (tyres.driven_load_fraction * normal - transfer * (aero + rolling + grade_force))
                        / (1.0 - mu * transfer), 0.0)
     width = 0.01 * mu * body.mass * GRAVITY
-    traction = drive - width * _softplus((drive - limit) / width)
     braking = brake * p.brakes.max_force
     brake_force = (braking - width * _softplus((braking - mu * normal) / width)) * fade
-    effective_mass = mass + tyres.wheel_inertia / r**2 + coupled * dl.engine_inertia * (overall / r) ** 2
-    accel = (traction - aero - rolling - grade_force - brake_force) / effective_mass
+    resistance = aero + rolling + grade_force + brake_force
+    grip_mass = mass + tyres.wheel_inertia / r**2 + coupled * dl.engine_inertia * (overall / r) ** 2
+    undriven = 0.0 if tyres.driven_axle == "all" else 0.5 * tyres.wheel_inertia
+    vehicle_mass = mass + undriven / r**2
+    grip = (drive - resistance) / grip_mass
+    slip = (limit - aero - rolling - grade_force - (1.0 - tyres.driven_load_fraction) * brake_force) / vehicle_mass
+    accel_width = width / vehicle_mass
+    accel = grip - accel_width * _softplus((grip - slip) / accel_width)
+    traction = vehicle_mass * accel + resistance
     accel = np.where((v <= 0) & (accel < 0), 0.0, accel)
     fuel_power = load * (full_load + friction) * engine_speed / p.fuel.indicated_efficiency
     return {
@@ -128,7 +134,7 @@ def _reference(model, x, u, d, ratio, shift):
         "traction_limit": limit, "aero_force": aero, "rolling_force": rolling, "grade_force": grade_force,
         "brake_force": brake_force, "wheel_power": traction * v,
         "fuel_rate": fuel_power / p.fuel.lower_heating_value + p.fuel.idle_fuel_rate,
-        "acceleration": accel, "effective_mass": effective_mass,
+        "acceleration": accel, "effective_mass": vehicle_mass,
     }
 
 

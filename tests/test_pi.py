@@ -282,7 +282,7 @@ def test_force_map_achieves_its_force_on_the_model(request, name, speed):
     f0, f1, _ = fmap.force_range(speed, gear)
     requests = list(np.linspace(f0, f1, 9)) + [f0 - 0.1 * model.params.brakes.max_force, f0 - 5000.0]
     for force in requests:
-        throttle, brake, achieved = fmap.command(force, f0, f1)
+        throttle, brake, achieved = fmap.command(force, f0, f1, fmap.brake_range(speed, gear))
         assert model_wheel_force(model, speed, gear, throttle, brake) == pytest.approx(achieved, abs=1e-3 * (f1 - f0))
 
 
@@ -290,6 +290,6 @@ def test_force_map_brake_saturates_at_the_tyre_limit(car):
     fmap = ForceMap(car)
     gear = cruise_point(car, 25.0).gear
     f0, f1, _ = fmap.force_range(25.0, gear)
-    throttle, brake, achieved = fmap.command(f0 - 16000.0, f0, f1, fmap.brake_capacity(25.0))
+    throttle, brake, achieved = fmap.command(f0 - 16000.0, f0, f1, fmap.brake_range(25.0, gear))
     assert brake == 1.0  # 16 kN is beyond the tyre limit (12.9 kN): the pedal saturates
     assert model_wheel_force(car, 25.0, gear, throttle, brake) == pytest.approx(achieved, rel=0.01)

@@ -177,11 +177,11 @@ BAD_FILES = [
     ),
     case("car", changed(("launch.device.value", "cvt")), "launch.device", "must be one of", id="bad-launch-device"),
     # single-field limits
-    case("truck", changed(("body.mass.value", 0.0)), "body.mass", "must be > 0", id="zero-mass"),
-    case("car", changed(("body.mass.value", -1645.0)), "body.mass", "must be > 0", id="negative-mass"),
-    case("car", changed(("tyres.radius.value", 0.0)), "tyres.radius", "must be > 0", id="zero-radius"),
-    case("truck", changed(("driveline.efficiency.value", 0.0)), "driveline.efficiency", "(0, 1]", id="efficiency-0"),
-    case("car", changed(("driveline.efficiency.value", 1.2)), "driveline.efficiency", "(0, 1]", id="efficiency-1.2"),
+    case("truck", changed(("body.mass.value", 0.0)), "body.mass", "must lie in [50, 200000]", id="zero-mass"),
+    case("car", changed(("body.mass.value", -1645.0)), "body.mass", "must lie in [50, 200000]", id="negative-mass"),
+    case("car", changed(("tyres.radius.value", 0.0)), "tyres.radius", "must lie in [0.1, 2]", id="zero-radius"),
+    case("truck", changed(("driveline.efficiency.value", 0.0)), "driveline.efficiency", "[0.5, 1]", id="efficiency-0"),
+    case("car", changed(("driveline.efficiency.value", 1.2)), "driveline.efficiency", "[0.5, 1]", id="efficiency-1.2"),
     case(
         "truck",
         changed(("engine.curve_speeds.value", [600, 800, 700] + TRUCK_SPEEDS[3:])),

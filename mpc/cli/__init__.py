@@ -12,8 +12,13 @@ import argparse
 import sys
 from importlib.metadata import entry_points
 
-from speedmpc.models.errors import SpeedmpcError
-from speedmpc.mpc.cli import calibrate, export_c, inspect, listing, run, sumo, sweep, validate
+from speedmpc.mpc.cli import signals
+
+with signals.starting():  # the package loads CasADi, SciPy and matplotlib: seconds
+    from speedmpc.models.errors import SpeedmpcError
+    from speedmpc.mpc.atomic import shown
+    from speedmpc.mpc.cli import calibrate, export_c, inspect, listing, run, sumo, sweep, validate
+    from speedmpc.mpc.cli.progress import finish_line
 
 COMMANDS = (listing, run, validate, inspect, calibrate, export_c, sumo, sweep)
 """The command modules of this package, in the order of ``speedmpc --help``."""
@@ -36,15 +41,42 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``speedmpc`` console script; returns the exit status."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    try:
-        return args.handler(args)
-    except SpeedmpcError as exc:
-        print(f"speedmpc: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("speedmpc: interrupted; files already written are complete", file=sys.stderr)
-        return 130
+    """Entry point of the ``speedmpc`` console script; returns the exit status.
 
+    Bad input and unusable output folders: one line, status 2. A run that failed: one line
+    per failed run (from the command), status 1. SIGINT and SIGTERM stop the command at the
+    next sample with one line, status 130 and 143; files already written are complete.
+    """
+    with signals.handled():
+        try:
+            args = build_parser().parse_args(argv)
+            status = args.handler(args)
+        except SpeedmpcError as exc:
+            if signals.received() is None:
+                return _fail(f"speedmpc: error: {exc}", 2)
+            status = None
+        except OSError as exc:
+            if signals.received() is None:
+                where = f"{shown(exc.filename)}: " if exc.filename else ""
+                return _fail(f"speedmpc: error: {where}{exc.strerror or exc}", 2)
+            status = None
+        except (KeyboardInterrupt, signals.Terminated):
+            status = None
+        except Exception:
+            if signals.received() is None:
+                raise
+            status = None  # native code turned the signal into its own error
+        if status is not None and signals.received() is None:
+            return status
+        signal = signals.received()
+        return _fail(
+            f"speedmpc: {signals.NAMES.get(signal, 'interrupted')}; files already written are complete",
+            signals.exit_status(signal),
+        )
+
+
+def _fail(line: str, status: int) -> int:
+    signals.quiet()
+    finish_line()
+    print(line, file=sys.stderr, flush=True)
+    return status

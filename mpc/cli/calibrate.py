@@ -3,14 +3,19 @@
 from __future__ import annotations
 
 from speedmpc.models.calibration import calibrate
+from speedmpc.models.errors import SpeedmpcError
 from speedmpc.models.vehicle_file import load_vehicle
 from speedmpc.mpc.cli.progress import report
+from speedmpc.mpc.cli.run import names_list
 
 
 def _calibrate(args) -> int:
+    names = names_list(args.params, "--params", "shifting.shift_duration,engine.torque_time_constant")
+    figures = names_list(args.fit, "--fit", "'0-200 km/h'")
+    for option, items in (("--params", names), ("--fit", figures)):
+        if len(set(items)) != len(items):
+            raise SpeedmpcError(f"{option}: names {sorted(i for i in items if items.count(i) > 1)[0]!r} twice")
     params = load_vehicle(args.vehicle)
-    names = [n.strip() for n in args.params.split(",") if n.strip()]
-    figures = [f.strip() for f in args.fit.split(",") if f.strip()]
     report(f"calibrating {names} of {args.vehicle} to {figures} (one validation run per evaluation)")
     result = calibrate(params, args.vehicle_class, names, figures)
     for name, value in result.values.items():

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shlex
 from pathlib import Path
 
 from speedmpc.mpc.cli.progress import report
@@ -20,7 +21,7 @@ def _export_c(args) -> int:
         f"Ts = {s.sample_time:g} s, at most {exported.iteration_cap} SQP iterations per step)"
     )
     if not args.build:
-        print(f"build and run the closed-loop example with: make -C {out} run")
+        print(f"build and run the closed-loop example with: make -C {shlex.quote(str(out))} run")
         return 0
     report(f"building {out} with make (the generated solver takes about half a minute)")
     build_export(out)
@@ -35,7 +36,8 @@ def add_command(subparsers) -> None:
         "export-c",
         help="generate self-contained C code of a scenario's MPC and plant",
         description="Generate C sources (CasADi code generation; libc and libm only at run time) of the "
-        "scenario's MPC step, its plant and an example closed loop, with a Makefile and a README.",
+        "scenario's MPC step, its plant and an example closed loop, with a Makefile and a README. The output "
+        "folder must be new, empty or an earlier export (its files are replaced, nothing else is touched).",
     )
     export.add_argument("scenario", help="bundled scenario name or path to a scenario file with an sqp or rti MPC")
     export.add_argument("--out", metavar="DIR", help="output folder (default: build/c/<scenario>)")

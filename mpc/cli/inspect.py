@@ -8,6 +8,7 @@ from pathlib import Path
 from speedmpc.models.dynamics import build_vehicle
 from speedmpc.models.performance import inspect_vehicle
 from speedmpc.models.vehicle_file import load_vehicle
+from speedmpc.mpc.atomic import OutputFolder
 from speedmpc.mpc.reporting.inspection import write_inspection
 
 
@@ -16,7 +17,8 @@ def _inspect(args) -> int:
     out = Path(args.out or f"results/inspect/{Path(params.source_file).stem}")
     start = time.perf_counter()
     perf = inspect_vehicle(build_vehicle(params))
-    paths = write_inspection(out, perf, params.source_file)
+    with OutputFolder(out, "inspect"):
+        paths = write_inspection(out, perf, params.source_file)
     print((out / "inspect.md").read_text(encoding="utf-8"))
     print(f"wrote {len(paths)} files to {out} in {time.perf_counter() - start:.1f} s")
     return 0
@@ -30,7 +32,7 @@ def add_command(subparsers) -> None:
         description="Inspect a vehicle (bundled name or path to a vehicle file): full-throttle acceleration "
         "times, top speed, the smoothed torque and power curves with the file's points, and the full-load "
         "traction of every gear against the road load; writes inspect.md, engine_curve.csv, traction.csv and "
-        "inspect.png.",
+        "inspect.png. The output folder must be new, empty or an earlier output of 'speedmpc inspect'.",
     )
     inspect.add_argument("vehicle", help="bundled vehicle name (see 'speedmpc list') or path to a vehicle file")
     inspect.add_argument("--out", metavar="DIR", help="output folder (default: results/inspect/<vehicle file name>)")

@@ -8,32 +8,38 @@ import time
 from pathlib import Path
 
 from speedmpc.models.errors import SpeedmpcError
+from speedmpc.mpc.atomic import OutputFolder
 from speedmpc.mpc.cli.progress import ProgressBar
+from speedmpc.mpc.cli.run import report_failures
 from speedmpc.mpc.sumo.cosim import run_cosimulation
 from speedmpc.mpc.sumo.outputs import write_cosimulation
-from speedmpc.scenarios.scenario import load_scenario
+from speedmpc.scenarios.scenario import MAX_DURATION, load_scenario
 
 
 def _sumo(args) -> int:
-    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
-        raise SpeedmpcError(f"--duration {args.duration!r}: must be a positive number of seconds")
+    if args.duration is not None and not (math.isfinite(args.duration) and 0 < args.duration <= MAX_DURATION):
+        raise SpeedmpcError(
+            f"--duration {args.duration!r}: must be a positive number of seconds, at most {MAX_DURATION:g} (a week)"
+        )
     scenario = load_scenario(args.scenario)
     out = args.out or f"results/sumo/{scenario.name}"
     start = time.perf_counter()
-    cosim = run_cosimulation(
-        scenario,
-        args.controller,
-        duration=args.duration,
-        network=args.net,
-        sumocfg=args.sumocfg,
-        gui=args.gui,
-        progress=ProgressBar(f"{scenario.name} in SUMO"),
-    )
-    ran = dataclasses.replace(scenario, case=dataclasses.replace(scenario.case, duration=cosim.agreement["duration_s"]))
-    paths = write_cosimulation(out, ran, cosim)
+    with OutputFolder(out, "sumo"):
+        cosim = run_cosimulation(
+            scenario,
+            args.controller,
+            duration=args.duration,
+            network=args.net,
+            sumocfg=args.sumocfg,
+            gui=args.gui,
+            progress=ProgressBar(f"{scenario.name} in SUMO"),
+        )
+        case = dataclasses.replace(scenario.case, duration=cosim.agreement["duration_s"])
+        ran = dataclasses.replace(scenario, case=case)
+        paths = write_cosimulation(out, ran, cosim)
     print((Path(out) / "summary.md").read_text(encoding="utf-8"))
     print(f"wrote {len(paths)} files to {out} in {time.perf_counter() - start:.1f} s")
-    return 0
+    return report_failures(cosim.results)
 
 
 def add_command(subparsers) -> None:

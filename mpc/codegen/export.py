@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import math
 import string
-import tempfile
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -34,6 +33,7 @@ import numpy as np
 from speedmpc.models.dynamics import VehicleModel, build_vehicle
 from speedmpc.models.gears import UPSHIFT_RESERVE
 from speedmpc.models.simulate import Plant, Profile
+from speedmpc.mpc.atomic import OutputFolder
 from speedmpc.mpc.controllers.nmpc.controller import (
     LAUNCH_SPEED,
     LAUNCH_THROTTLE,
@@ -58,6 +58,17 @@ SOURCE_FILES = (
     "Makefile",
 )
 """Fixed sources copied into every export."""
+BUILD_PRODUCTS = (
+    *(f"{name}.o" for name in ("speedmpc", "speedmpc_plant", "speedmpc_config", "speedmpc_generated")),
+    "main.o",
+    "replay.o",
+    "libspeedmpc.a",
+    "libspeedmpc.so",
+    "speedmpc_example",
+    "speedmpc_replay",
+    "trajectory.csv",
+)
+"""Files ``make`` and the example create in an export folder (its Makefile's ``clean`` list)."""
 BOUND_TOLERANCE = 1e-6
 """How far outside its bounds an iterate may lie and still be applied (as the Python controller)."""
 GENERATED_PROLOGUE = (
@@ -97,7 +108,9 @@ def export_c(scenario: Scenario, directory: str | Path) -> ExportedController:
         A closed-loop scenario with a ``[controllers.mpc]`` table whose solver is ``sqp`` or
         ``rti`` (IPOPT is not code-generable).
     directory : str or Path
-        Output folder; replaced as a whole once every file is written.
+        Output folder: new, empty or an earlier export (anything else is refused). The files
+        are generated aside and then moved in one by one; files of the earlier export (its
+        build products too) that this one does not write are removed.
 
     Returns
     -------
@@ -130,7 +143,9 @@ def export_controller(
     case : DrivingCase
         Road, wind, payload, initial state and reference of the plant and the example.
     directory : str or Path
-        Output folder; replaced as a whole once every file is written.
+        Output folder: new, empty or an earlier export (anything else is refused). The files
+        are generated aside and then moved in one by one; files of the earlier export (its
+        build products too) that this one does not write are removed.
     label : str
         Name of the export in its README and headers.
 
@@ -143,10 +158,7 @@ def export_controller(
     ocp = SpeedTrackingOCP(model, settings, symbolic="MX")
     plant = Plant(model, PLANT_DT, "rk", case.grade, case.wind)
     directory = Path(directory)
-    directory.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=directory.parent, prefix=f".{directory.name}.") as tmp:
-        staging = Path(tmp) / directory.name
-        staging.mkdir()
+    with OutputFolder(directory, "export-c", option="export folder") as folder, folder.staging() as staging:
         functions = _functions(model, ocp, plant, case)
         _generate(functions, staging)
         config_h, config_c = _config(label, model, ocp, case, functions)
@@ -158,10 +170,10 @@ def export_controller(
         readme = string.Template(sources.joinpath("README.md.in").read_text())
         (staging / "README.md").write_text(readme.substitute(_readme_fields(label, model, ocp, case)))
         _write_reference(case, staging / "reference.csv")
-        if directory.exists():
-            directory.rename(Path(tmp) / "previous")
-        staging.rename(directory)
-    files = tuple(sorted(p.name for p in directory.iterdir()))
+        files = tuple(sorted(p.name for p in staging.iterdir()))
+        folder.claim(BUILD_PRODUCTS)
+        for name in files:
+            folder.adopt(staging / name, name)
     return ExportedController(directory, files, settings, ocp.iteration_cap)
 
 

@@ -26,6 +26,7 @@ from speedmpc.models.checks import is_finite_real
 from speedmpc.models.constants import KMH
 from speedmpc.models.dynamics import VehicleModel
 from speedmpc.models.errors import SettingError
+from speedmpc.models.trim import cruise_point
 from speedmpc.mpc.controllers.base import Controller
 from speedmpc.mpc.controllers.lpf.costing import run_lpf
 from speedmpc.mpc.controllers.lpf.laws import SumoCC, ThesisLPF
@@ -81,9 +82,32 @@ def _check_pi_table(scenario: Scenario, table: dict) -> None:
 
 
 def _pi_settings(scenario: Scenario, model: VehicleModel, table: dict, comfort: ComfortLimits) -> PISettings:
+    """The tuned PI settings; a tuning point or request the vehicle cannot meet is named as such.
+
+    The PI is tuned at a steady cruise on a flat road; a vehicle without one there is
+    reported on ``controllers.pi.tune_speed_kmh`` if the scenario sets it, else on the
+    vehicle. A crossover and phase margin no PI reaches on the vehicle is reported on the
+    setting the scenario gives, else on the vehicle (the default tuning does not fit it).
+    """
     _check_pi_table(scenario, table)
     initial = scenario.case.speed_ref(0.0) if scenario.case.speed_ref is not None else 0.0
     speed = table.get("tune_speed_kmh", max(initial / KMH, 50.0)) * KMH
+    point = f"{speed / KMH:g} km/h on a flat road"
+    try:
+        cruise_point(model, speed)
+    except ValueError as exc:
+        reason = f"the PI is tuned at a steady cruise at {point}, and the vehicle has none there ({exc})"
+        if "tune_speed_kmh" in table:
+            raise ScenarioFileError(
+                scenario.path, "controllers.pi.tune_speed_kmh", table["tune_speed_kmh"], reason
+            ) from None
+        raise ScenarioFileError(
+            scenario.path,
+            "vehicle",
+            scenario.vehicle.name,
+            f"{reason}; the tuning point is the initial reference (at least 50 km/h): "
+            "set controllers.pi.tune_speed_kmh to a speed the vehicle can cruise at",
+        ) from None
     options = {k: v for k, v in table.items() if k in _PI_OPTION_KEYS}
     try:
         return tune_pi(
@@ -95,8 +119,19 @@ def _pi_settings(scenario: Scenario, model: VehicleModel, table: dict, comfort: 
             comfort=comfort,
             **options,
         ).settings
-    except (TypeError, ValueError) as exc:
+    except SettingError as exc:
         raise _setting_error(scenario, "pi", table, exc) from None
+    except (TypeError, ValueError) as exc:
+        given = [k for k in ("crossover", "phase_margin") if k in table]
+        if given:
+            raise ScenarioFileError(scenario.path, f"controllers.pi.{given[0]}", table[given[0]], str(exc)) from None
+        raise ScenarioFileError(
+            scenario.path,
+            "vehicle",
+            scenario.vehicle.name,
+            f"the PI's default tuning (crossover 0.5 rad/s, phase margin 60 deg at {point}) does not fit this "
+            f"vehicle ({exc}); set controllers.pi.crossover and phase_margin for it",
+        ) from None
 
 
 def lpf_settings(scenario: Scenario, table: dict) -> SumoCC | ThesisLPF:

@@ -1,12 +1,14 @@
 """Write the outputs of ``speedmpc run`` and ``speedmpc compare`` (all atomically).
 
 A closed-loop run writes ``<controller>.csv`` (the time series of :data:`SERIES`),
-``metrics.csv`` and ``metrics.json`` (one row per controller: ``controller`` plus
-:data:`METRIC_NAMES`), ``summary.md`` and PNG figures with the controllers overlaid:
-``speed.png`` (with the reference), ``acceleration.png`` (with the comfort limits),
-``throttle_brake.png``, ``gear.png`` and ``engine_speed.png``. An open-loop (thesis) run
-writes the plant's and the LPF's trajectories and their times to speed. ``compare`` adds
-``compare.csv``, ``compare.md`` and ``compare.png`` across scenarios.
+``metrics.csv`` and ``metrics.json`` (one row per controller: ``controller``,
+:data:`METRIC_NAMES` and ``status``, ``finished`` or ``failed``; a run that did not finish
+has no metrics, its cells are empty and its JSON values ``null``), ``summary.md`` and PNG
+figures with the controllers overlaid: ``speed.png`` (with the reference),
+``acceleration.png`` (with the comfort limits), ``throttle_brake.png``, ``gear.png`` and
+``engine_speed.png``. An open-loop (thesis) run writes the plant's and the LPF's
+trajectories and their times to speed. ``compare`` adds ``compare.csv``, ``compare.md`` and
+``compare.png`` across scenarios.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from speedmpc.mpc.atomic import save_figure, write_text
 from speedmpc.mpc.controllers.base import OK
 from speedmpc.mpc.reporting.formats import COLORS, METRIC_LABELS, cell, csv_table, json_safe, markdown_table
 from speedmpc.mpc.simulation.closed_loop import SERIES, ResultKind, RunResult
-from speedmpc.mpc.simulation.metrics import METRIC_NAMES
+from speedmpc.mpc.simulation.metrics import FINISHED, METRIC_NAMES, reported_metrics
 from speedmpc.scenarios.scenario import Scenario
 
 
@@ -35,8 +37,15 @@ def series_csv(result: RunResult) -> str:
 
 
 def metrics_rows(results: dict[str, RunResult]) -> list[dict]:
-    """One dict per controller: ``controller`` then every metric."""
-    return [{"controller": name, **{m: r.metrics[m] for m in METRIC_NAMES}} for name, r in results.items()]
+    """One dict per controller: ``controller``, every metric (``nan`` unless it finished), ``status``."""
+    return [
+        {"controller": name, **reported_metrics(r.metrics, r.status), "status": r.status} for name, r in results.items()
+    ]
+
+
+def failures(results: dict[str, RunResult]) -> dict[str, str]:
+    """Controller to message of every run that did not finish."""
+    return {name: r.message or r.status for name, r in results.items() if r.status != FINISHED}
 
 
 def _overlay(results, title, ylabel, key, scale=1.0, extra=None, step=False) -> Figure:
@@ -112,6 +121,7 @@ def summary_markdown(scenario: Scenario, results: dict[str, RunResult]) -> str:
         "solve_time_median_ms",
         "solve_time_p99_ms",
         "fallbacks",
+        "status",
     ]
     how = {
         ResultKind.CLOSED_LOOP: "closed loop on the plant",
@@ -137,7 +147,8 @@ def write_run(out_dir: str | Path, scenario: Scenario, results: dict) -> list[Pa
     rows = metrics_rows(results)
     written.append(
         write_text(
-            out / "metrics.csv", csv_table([[cell(row[c]) for c in row] for row in rows], ["controller", *METRIC_NAMES])
+            out / "metrics.csv",
+            csv_table([[cell(row[c]) for c in row] for row in rows], ["controller", *METRIC_NAMES, "status"]),
         )
     )
     written.append(
@@ -246,7 +257,7 @@ def write_compare(out_dir: str | Path, runs: list[tuple[Scenario, dict[str, RunR
     """Write ``compare.csv``, ``compare.md`` and ``compare.png`` (per-scenario folders written by the caller)."""
     out = Path(out_dir)
     rows = compare_rows(runs)
-    header = ["scenario", "vehicle", "controller", *METRIC_NAMES, "not_ok_samples"]
+    header = ["scenario", "vehicle", "controller", *METRIC_NAMES, "not_ok_samples", "status"]
     written = [write_text(out / "compare.csv", csv_table([[cell(r[c]) for c in header] for r in rows], header))]
     columns = [
         "scenario",
@@ -260,13 +271,14 @@ def write_compare(out_dir: str | Path, runs: list[tuple[Scenario, dict[str, RunR
         "solve_time_p99_ms",
         "fallbacks",
         "not_ok_samples",
+        "status",
     ]
     text = (
         "# MPC vs PI vs LPF across the bundled closed-loop scenarios\n\nWritten by `speedmpc compare`; "
         "one folder per scenario holds its time series, metrics and figures. `not_ok_samples` counts samples "
         "whose status was not `ok`: failed MPC solves (each replaced by a counted fallback) and, for the LPF, "
-        "samples at which the vehicle cannot deliver the LPF's trajectory (the LPF knows no vehicle forces).\n\n"
-        + markdown_table(rows, columns)
+        "samples at which the vehicle cannot deliver the LPF's trajectory (the LPF knows no vehicle forces). "
+        "`status` is `finished` or `failed` (a run that failed has no metrics).\n\n" + markdown_table(rows, columns)
     )
     written.append(write_text(out / "compare.md", text))
     written.append(save_figure(compare_figure(rows), out / "compare.png", dpi=110))

@@ -22,6 +22,8 @@ from speedmpc.mpc.reporting.formats import COLORS, METRIC_LABELS, cell, csv_tabl
 from speedmpc.mpc.simulation.metrics import METRIC_NAMES
 
 SUMMARY_METRICS = ("rms_speed_error_mps", "fuel_l_per_100km")
+AGGREGATE_FILES = ("aggregate.csv", "aggregate.md", "summary.png")
+"""The files :func:`write_aggregate` writes into a store folder (CSV, Markdown, figure)."""
 MAX_PANELS = 8
 TABLE_METRICS = (
     "rms_speed_error_mps",
@@ -120,9 +122,10 @@ def write_aggregate(
 ) -> list[Path]:
     """Write ``aggregate.csv``, ``aggregate.md`` and ``summary.png`` into ``out_dir``; return the paths."""
     out = Path(out_dir)
+    csv_name, md_name, figure_name = AGGREGATE_FILES
     rows = aggregate_rows(records, parameters)
     header = ["key", "scenario", "vehicle", "controller", *parameters, *METRIC_NAMES, "not_ok_samples"]
-    written = [write_text(out / "aggregate.csv", csv_table([[cell(r[c]) for c in header] for r in rows], header))]
+    written = [write_text(out / csv_name, csv_table([[cell(r[c]) for c in header] for r in rows], header))]
     columns = ["scenario", "controller", *parameters, *TABLE_METRICS]
     status = ", ".join(f"{n} {s}" for s, n in sorted(counts.items()))
     text = (
@@ -131,8 +134,8 @@ def write_aggregate(
         "`mpc/simulation/metrics.py`; `not_ok_samples` counts samples whose controller status was not `ok` "
         "(for the MPC each applied a counted fallback).\n\n" + markdown_table(rows, columns)
     )
-    written.append(write_text(out / "aggregate.md", text))
+    written.append(write_text(out / md_name, text))
     fig = summary_figure(rows, parameters)
     if fig is not None:
-        written.append(save_figure(fig, out / "summary.png", dpi=110))
+        written.append(save_figure(fig, out / figure_name, dpi=110))
     return written

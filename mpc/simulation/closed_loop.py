@@ -14,12 +14,13 @@ from enum import StrEnum
 import numpy as np
 
 from speedmpc.models.dynamics import OUTPUT_NAMES, VehicleModel
+from speedmpc.models.errors import SettingError
 from speedmpc.models.gears import Gearbox
 from speedmpc.models.simulate import Plant, StepInputs
 from speedmpc.models.trim import cruise_point
 from speedmpc.mpc.controllers.base import Command, Controller, Observation
 from speedmpc.mpc.simulation.metrics import compute_metrics
-from speedmpc.scenarios.case import DrivingCase
+from speedmpc.scenarios.case import MAX_SAMPLES, DrivingCase
 
 PLANT_DT = 0.01
 """Default integration step of the plant in closed loop [s]."""
@@ -144,6 +145,14 @@ class ClosedLoop:
         substeps = round(ts / plant_dt)
         if substeps < 1 or abs(substeps * plant_dt - ts) > 1e-9 * ts:
             raise ValueError(f"run_closed_loop: sample time {ts} s must be a whole multiple of plant_dt = {plant_dt} s")
+        if not (math.isfinite(case.duration) and case.duration / ts <= MAX_SAMPLES):
+            raise SettingError(
+                "run_closed_loop",
+                "duration",
+                case.duration,
+                f"with sample time {ts:g} s this is {case.duration / ts:.3g} samples: at most {MAX_SAMPLES:,} "
+                "samples per run (shorten the duration or raise the sample time)",
+            )
         self.model, self.controller, self.case = model, controller, case
         self.plant_dt, self.sample_time, self.substeps = plant_dt, ts, substeps
         self.plant = Plant(model, plant_dt, method, case.grade, case.wind)

@@ -29,6 +29,11 @@ name                          definition
 ``solve_time_p99_ms``         99th percentile of the computation time per sample
 ``fallbacks``                 samples at which a fallback command was applied
 ===========================  ========================================================
+
+A run that did not finish (the plant failed, or the series holds a non-finite speed,
+acceleration or time) has no metrics: every one is ``nan`` (:func:`reported_metrics`, and
+:func:`compute_metrics` on a broken series); a non-finite reference makes the tracking
+metrics ``nan``.
 """
 
 from __future__ import annotations
@@ -61,6 +66,18 @@ COMFORT_TOLERANCE = 0.05
 """Acceleration [m/s²] by which a comfort limit may be exceeded before it counts as violated."""
 MIN_SETTLING_STRETCH = 5.0
 """Shortest stretch of constant reference [s] that counts for the settling time."""
+FINISHED = "finished"
+"""Status of a run that reached its end; the metrics of any other status are ``nan``."""
+
+
+def no_metrics() -> dict[str, float]:
+    """Every metric ``nan``: the metrics of a run that did not finish."""
+    return dict.fromkeys(METRIC_NAMES, math.nan)
+
+
+def reported_metrics(metrics: dict[str, float], status: str) -> dict[str, float]:
+    """The metrics to report for a run with ``status``: its own if it finished, else :func:`no_metrics`."""
+    return {m: metrics[m] for m in METRIC_NAMES} if status == FINISHED else no_metrics()
 
 
 def _stretches(v_ref: np.ndarray) -> list[tuple[int, int]]:
@@ -124,6 +141,8 @@ def compute_metrics(
 ) -> dict[str, float]:
     """All :data:`METRIC_NAMES` of one run from its sampled series (SI units in, see table)."""
     t, v, v_ref, a = (np.asarray(x, dtype=float) for x in (t, v, v_ref, a))
+    if len(t) == 0 or not all(np.all(np.isfinite(x)) for x in (t, v, a)):
+        return no_metrics()  # the plant's series is broken; a non-finite reference only spoils the tracking metrics
     e = v - v_ref
     duration = float(t[-1] - t[0]) if len(t) > 1 else 0.0
     ts = float(np.median(np.diff(t))) if len(t) > 1 else 1.0

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 from speedmpc.models.constants import KMH
@@ -33,7 +34,21 @@ def run_scenario(
     dict
         Controller name to :class:`RunResult`; for an open-loop scenario, run label
         to ``(SimulationResult, LpfResult)``.
+
+    Raises
+    ------
+    ScenarioFileError
+        For controllers named for an open-loop scenario (it runs none), a controller the
+        scenario does not configure, or a start the vehicle cannot cruise at (the initial
+        speed on the grade, headwind and payload there; an open-loop range's start).
     """
+    if scenario.kind == "open_loop" and controllers is not None:
+        raise ScenarioFileError(
+            scenario.path,
+            "kind",
+            scenario.kind,
+            f"an open-loop scenario runs no controllers, so none can be chosen (asked for {controllers})",
+        )
     model = build_vehicle(scenario.vehicle)
     if scenario.kind == "open_loop":
         return _run_open_loop(scenario, model)
@@ -51,6 +66,7 @@ def run_scenario(
                 f"not configured in this scenario; it has {list(scenario.controllers)}",
             )
     case = scenario.case
+    _check_start(scenario, model)
     results = {}
     for name in names:
         report = (lambda done, total, label=name: progress(label, done, total)) if progress else None
@@ -73,7 +89,16 @@ def _run_open_loop(scenario: Scenario, model: VehicleModel) -> dict[str, tuple[S
     for v_from, v_to in runs.ranges:
         label = f"{v_from / KMH:g}-{v_to / KMH:g}"
         if v_from > 0:
-            op = cruise_point(model, v_from)
+            try:
+                op = cruise_point(model, v_from)
+            except ValueError as exc:
+                raise ScenarioFileError(
+                    scenario.path,
+                    "open_loop.ranges_kmh",
+                    [v_from / KMH, v_to / KMH],
+                    f"a ranged run starts in a steady cruise at its 'from' speed, and the vehicle has none at "
+                    f"{v_from / KMH:g} km/h on a flat road ({_reason(exc)})",
+                ) from None
             gear, load = op.gear, op.load
         else:
             gear, load = model.params.launch.start_gear, 0.0
@@ -88,3 +113,27 @@ def _run_open_loop(scenario: Scenario, model: VehicleModel) -> dict[str, tuple[S
         )
         results[label] = (plant, simulate_lpf(lpf, v_to, scenario.case.duration, speed0=v_from))
     return results
+
+
+def _reason(exc: ValueError) -> str:
+    """The reason of a :func:`cruise_point` failure, without its function name."""
+    return str(exc).removeprefix("cruise_point: ")
+
+
+def _check_start(scenario: Scenario, model: VehicleModel) -> None:
+    """Refuse a closed-loop start the vehicle cannot cruise at steadily (every run starts settled there)."""
+    case = scenario.case
+    if case.speed0 <= 0:
+        return
+    grade, wind = float(case.grade(case.position0)), float(case.wind(0.0))
+    try:
+        cruise_point(model, case.speed0, grade=grade, headwind=wind, payload=case.payload)
+    except ValueError as exc:
+        raise ScenarioFileError(
+            scenario.path,
+            "initial_speed_kmh",
+            case.speed0 / KMH,
+            f"a run starts in a steady cruise at it, and vehicle '{scenario.vehicle.name}' has none on a "
+            f"{math.tan(grade) * 100:g} % grade with {case.payload:g} kg payload and {wind:g} m/s headwind "
+            f"({_reason(exc)}); start at another speed (0: at rest)",
+        ) from None

@@ -25,7 +25,6 @@ position plus :data:`EGO_START`.
 from __future__ import annotations
 
 import dataclasses
-import math
 import os
 import shutil
 import tempfile
@@ -55,7 +54,7 @@ from speedmpc.mpc.sumo.native import (
     sumo_binary,
     sumo_version,
 )
-from speedmpc.scenarios.scenario import Scenario
+from speedmpc.scenarios.scenario import MAX_DURATION, Scenario
 
 EGO_ID = "speedmpc_ego"
 """SUMO id of the co-simulated vehicle."""
@@ -245,8 +244,10 @@ def run_cosimulation(
         )
     if network is not None and sumocfg is not None:
         raise SpeedmpcError("--net and --sumocfg: give at most one (a configuration names its own network)")
-    if duration is not None and not (isinstance(duration, (int, float)) and 0 < duration < math.inf):
-        raise SpeedmpcError(f"--duration {duration!r}: must be a positive number of seconds")
+    if duration is not None and not (isinstance(duration, (int, float)) and 0 < duration <= MAX_DURATION):
+        raise SpeedmpcError(
+            f"--duration {duration!r}: must be a positive number of seconds, at most {MAX_DURATION:g} (a week)"
+        )
     if not (isinstance(background, int) and background >= 0):
         raise SpeedmpcError(f"background = {background!r}: must be an integer >= 0")
     config_inputs: dict[str, list[str]] = {}

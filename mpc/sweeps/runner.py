@@ -8,16 +8,23 @@ finished in the store are skipped, so running a sweep again resumes it.
 
 Local runs use :class:`concurrent.futures.ProcessPoolExecutor` (standard library); a
 ``dask.distributed`` scheduler address uses that cluster (the optional ``dask`` extra).
+Local workers ignore SIGINT (the terminal sends it to them too: the calling process decides)
+and end themselves when the calling process is gone; when a sweep stops early (an interrupt,
+an error) its workers are terminated at once, not waited for.
 """
 
 from __future__ import annotations
 
 import multiprocessing
+import os
+import signal
+import threading
 import time
 import traceback
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field
 
 from speedmpc.models.checks import is_integer
 from speedmpc.models.errors import SpeedmpcError
@@ -28,6 +35,12 @@ from speedmpc.mpc.sweeps.store import FINISHED, ResultsStore
 from speedmpc.scenarios.study import RunSpec, Study
 
 DASK_MISSING = "a Dask scheduler needs the optional dask extra: pip install -e '.[dask]'"
+MAX_WORKERS = 256
+"""Most local worker processes a sweep starts."""
+CONNECT_TIMEOUT_S = 20
+"""How long to try to reach a Dask scheduler."""
+STOP_TIMEOUT_S = 0.5
+"""How long a terminated worker may take to end before it is killed."""
 
 
 @dataclass(frozen=True)
@@ -43,6 +56,10 @@ class SweepSummary:
     failed: int
     """Runs executed now that failed (run again by the next invocation)."""
     wall_time_s: float
+    damaged: dict = field(default_factory=dict)
+    """Runs found damaged in the store and run again, by what was damaged (``"record"``, ``"series"``)."""
+    manifest_damaged: bool = False
+    """Whether the store's manifest was damaged (it was rebuilt from the records)."""
 
 
 def execute_run(spec: RunSpec) -> dict:
@@ -69,20 +86,71 @@ def execute_run(spec: RunSpec) -> dict:
     }
 
 
+def check_workers(workers) -> int:
+    """``workers`` if it is a number of local worker processes a sweep may start, else :class:`SpeedmpcError`."""
+    if not is_integer(workers) or not 1 <= workers <= MAX_WORKERS:
+        raise SpeedmpcError(f"--workers {workers!r}: must be an integer in [1, {MAX_WORKERS}]")
+    return int(workers)
+
+
+def _watch_parent(parent: int) -> None:
+    while os.getppid() == parent:
+        time.sleep(0.2)
+    os._exit(1)  # the calling process is gone: nobody would store this run
+
+
+def _worker_start(parent: int) -> None:
+    """Worker initializer: SIGINT is the calling process's to handle; end when that process is gone."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
+
+
+def _stop_workers(processes) -> None:
+    """Terminate worker processes, kill those still alive after :data:`STOP_TIMEOUT_S`."""
+    for process in processes:
+        process.terminate()
+    deadline = time.monotonic() + STOP_TIMEOUT_S
+    for process in processes:
+        process.join(max(deadline - time.monotonic(), 0.0))
+    for process in processes:
+        if process.is_alive():
+            process.kill()
+            process.join()
+
+
 def _local_outcomes(specs: list[RunSpec], workers: int):
-    if workers == 1:
+    if workers == 1 or not specs:
         for spec in specs:
             yield execute_run(spec)
         return
     context = multiprocessing.get_context("spawn")  # no forked copies of CasADi or matplotlib state
-    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-        futures = [pool.submit(execute_run, spec) for spec in specs]
+    pool = ProcessPoolExecutor(
+        max_workers=min(workers, len(specs)), mp_context=context, initializer=_worker_start, initargs=(os.getpid(),)
+    )
+    blocked = hasattr(signal, "pthread_sigmask")
+    try:
+        if blocked:  # workers start with SIGINT blocked until their initializer ignores it; none is lost here
+            signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
         try:
-            for future in as_completed(futures):
-                yield future.result()
+            futures = [pool.submit(execute_run, spec) for spec in specs]
         finally:
-            for future in futures:
-                future.cancel()
+            if blocked:
+                signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+        for future in as_completed(futures):
+            try:
+                outcome = future.result()
+            except BrokenProcessPool:
+                time.sleep(0.2)  # a signal that killed the workers reaches this process too: let it be handled
+                raise SpeedmpcError(
+                    "a worker process ended abruptly (killed, or out of memory); the finished runs are stored "
+                    "and the rest run on the next invocation"
+                ) from None
+            yield outcome
+    except BaseException:
+        _stop_workers(list((pool._processes or {}).values()))  # noqa: SLF001 - no public way to stop the workers
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown()
 
 
 def dask_client(scheduler):
@@ -92,18 +160,25 @@ def dask_client(scheduler):
     except ImportError:
         raise SpeedmpcError(f"--scheduler {scheduler}: {DASK_MISSING}") from None
     try:
-        return Client(scheduler, timeout="20s")
-    except (OSError, TimeoutError, ValueError) as exc:
-        raise SpeedmpcError(f"--scheduler {scheduler}: cannot connect to a Dask scheduler there ({exc})") from None
+        return Client(scheduler, timeout=f"{CONNECT_TIMEOUT_S}s")
+    except Exception as exc:  # noqa: BLE001 - whatever the client raises, the scheduler cannot be used
+        detail = str(exc) or type(exc).__name__
+        raise SpeedmpcError(f"--scheduler {scheduler}: cannot connect to a Dask scheduler there ({detail})") from None
 
 
-def _dask_outcomes(specs: list[RunSpec], client):
+def _dask_outcomes(specs: list[RunSpec], client, scheduler):
     from distributed import as_completed as dask_completed
 
     try:
         futures = client.map(execute_run, specs, key=[f"speedmpc-run-{spec.key}" for spec in specs], pure=False)
         for future in dask_completed(futures):
             yield future.result()
+    except Exception as exc:  # noqa: BLE001 - execute_run returns failures: anything raised is the cluster's
+        detail = str(exc) or type(exc).__name__
+        raise SpeedmpcError(
+            f"--scheduler {scheduler}: the Dask cluster stopped running the sweep ({detail}); the finished runs "
+            "are stored and the rest run on the next invocation"
+        ) from None
     finally:
         client.close()
 
@@ -132,26 +207,45 @@ def run_sweep(
     Returns
     -------
     ResultsStore, SweepSummary
+        The store (closed: its lock released, its records readable) and what was done.
+
+    Raises
+    ------
+    SpeedmpcError
+        For bad ``workers``, an unusable scheduler, or a store that is locked by another
+        process or cannot be written (:class:`speedmpc.mpc.sweeps.store.StoreError`).
     """
-    if not is_integer(workers) or workers < 1:
-        raise SpeedmpcError(f"--workers {workers!r}: must be an integer >= 1")
+    if scheduler is None:
+        check_workers(workers)
     start = time.perf_counter()
-    store = ResultsStore(out, study.name, study.runs)
-    pending = store.pending()
-    skipped = len(study.runs) - len(pending)
-    if scheduler is not None:
-        outcomes = _dask_outcomes(pending, dask_client(scheduler))
-    else:
-        outcomes = _local_outcomes(pending, workers)
-    finished = failed = 0
-    if progress and pending:
-        progress(study.name, skipped, len(study.runs))
-    for outcome in outcomes:
-        store.save(outcome)
-        if outcome["status"] == FINISHED:
-            finished += 1
+    with ResultsStore(out, study.name, study.runs) as store:
+        pending = store.pending()
+        skipped = len(study.runs) - len(pending)
+        if scheduler is not None:
+            outcomes = _dask_outcomes(pending, dask_client(scheduler), scheduler)
         else:
-            failed += 1
-        if progress:
-            progress(study.name, skipped + finished + failed, len(study.runs))
-    return store, SweepSummary(len(study.runs), skipped, finished, failed, time.perf_counter() - start)
+            outcomes = _local_outcomes(pending, workers)
+        finished = failed = 0
+        if progress and pending:
+            progress(study.name, skipped, len(study.runs))
+        try:
+            for outcome in outcomes:
+                store.save(outcome)
+                if outcome["status"] == FINISHED:
+                    finished += 1
+                else:
+                    failed += 1
+                if progress:
+                    progress(study.name, skipped + finished + failed, len(study.runs))
+        finally:
+            outcomes.close()  # an early stop ends the workers now, not when the generator is collected
+    summary = SweepSummary(
+        len(study.runs),
+        skipped,
+        finished,
+        failed,
+        time.perf_counter() - start,
+        dict(store.damaged),
+        store.manifest_damaged,
+    )
+    return store, summary

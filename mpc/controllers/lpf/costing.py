@@ -39,7 +39,8 @@ def run_lpf(
 
     For :class:`SumoCC` with speed checks the lane speed limit before the first step is
     the case's initial reference (SUMO's CC has set the speed factor to it), or its highest
-    reference when the run starts from rest.
+    reference when the initial one is 0 (0 for a reference that is 0 throughout: SUMO's
+    ``laneMaxV`` after a desired speed of 0).
     """
     if isinstance(settings, SumoCC) and settings.speed_checks:
         # the lane allows the case's reference speeds: its limit is the first positive one
@@ -104,8 +105,8 @@ def cost_trajectory(
         grade, wind = float(case.grade(s[k])), float(case.wind(t[k]))
         f0, f1, m_eff = fmap.force_range(v[k], gear, case.payload)
         needed = m_eff * a[k] + fmap.road_load(v[k], grade, wind, case.payload)
-        brake_max = fmap.brake_capacity(v[k], grade, case.payload)
-        throttle, brake, achieved = fmap.command(needed, f0, f1, brake_max)
+        brake_range = fmap.brake_range(v[k], gear, grade, case.payload)
+        throttle, brake, achieved = fmap.command(needed, f0, f1, brake_range)
         shortfall = abs(achieved - needed) > INFEASIBLE_TOLERANCE * max(abs(needed), 1.0)
         statuses.append(INFEASIBLE if shortfall else OK)
         ratio = model.params.driveline.gear_ratios[gear - 1]

@@ -50,7 +50,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from speedmpc.models.checks import is_real, require, require_flag, require_positive
+from speedmpc.models.checks import is_real, require, require_flag, require_nonnegative, require_positive
 from speedmpc.models.constants import KMH
 
 PASSENGER_MAX_SPEED = 200.0 * KMH
@@ -112,7 +112,8 @@ class SumoCC:
     """vType ``maxSpeed`` [m/s] (passenger 200 km/h, truck 130 km/h). SUMO 1.28's CC does not
     cap the speed by it (see :func:`sumo_cc_step`); it limits the departure speed only."""
     lane_speed_limit: float = DEFAULT_LANE_SPEED
-    """Speed limit of the lane [m/s]: ``laneMaxV`` before the first controlled step."""
+    """Speed limit of the lane [m/s]: ``laneMaxV`` before the first controlled step (0, as after
+    a desired speed of 0, holds a vehicle at rest)."""
 
     def __post_init__(self):
         owner = "SumoCC"
@@ -139,7 +140,9 @@ class SumoCC:
         )
         require_flag(owner, "speed_checks", self.speed_checks, "must be True or False")
         _positive(owner, "vtype_max_speed", self.vtype_max_speed, "m/s")
-        _positive(owner, "lane_speed_limit", self.lane_speed_limit, "m/s")
+        require_nonnegative(
+            owner, "lane_speed_limit", self.lane_speed_limit, "must be a finite number >= 0 [m/s] (0: a lane at rest)"
+        )
 
     @property
     def alpha(self) -> float:

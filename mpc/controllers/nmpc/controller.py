@@ -70,6 +70,10 @@ speed) leaves the prediction without a throttle gradient at zero throttle, so a 
 throttle is a stationary point the SQP cannot leave."""
 HESSIAN_REGULARISATION = 1e-4
 """Added to the Gauss-Newton Hessian's diagonal so that every QP is strictly convex."""
+MAX_HORIZON = 500
+"""Longest horizon N: the problem and its derivatives grow with it (N = 10 000 needs about 10 GB)."""
+MAX_SUBSTEPS = 20
+"""Most RK4 steps per interval M (the problem grows with N M as with N)."""
 
 
 @dataclass(frozen=True)
@@ -79,9 +83,9 @@ class MPCSettings:
     sample_time: float = 0.2
     """Ts [s]."""
     horizon: int = 20
-    """Number of shooting intervals N."""
+    """Number of shooting intervals N, at most 500 (:data:`MAX_HORIZON`)."""
     substeps: int = 1
-    """RK4 steps per interval M."""
+    """RK4 steps per interval M, at most 20 (:data:`MAX_SUBSTEPS`)."""
     w_speed: float = 1.0
     """Weight of the squared speed error [1/(m/s)²]."""
     w_rate: float = 2.0
@@ -132,6 +136,20 @@ class MPCSettings:
             require_nonnegative(owner, name, getattr(self, name))
         for name in ("horizon", "substeps", "max_iter", "qp_max_iter", "rti_iterations", "line_search_iterations"):
             require_integer(owner, name, getattr(self, name), 0 if name == "line_search_iterations" else 1)
+        require(
+            owner,
+            "horizon",
+            self.horizon,
+            self.horizon <= MAX_HORIZON,
+            f"must be an integer in [1, {MAX_HORIZON}] (the problem grows with the horizon)",
+        )
+        require(
+            owner,
+            "substeps",
+            self.substeps,
+            self.substeps <= MAX_SUBSTEPS,
+            f"must be an integer in [1, {MAX_SUBSTEPS}]",
+        )
         for name in ("speed_limit", "grade_preview", "shape_reference"):
             require_flag(owner, name, getattr(self, name))
         require(owner, "comfort", self.comfort, isinstance(self.comfort, ComfortLimits), "must be a ComfortLimits")

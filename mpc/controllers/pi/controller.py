@@ -62,6 +62,10 @@ class PISettings:
         require(owner, "tracking_time", tt, tt is None or (is_real(tt) and tt > 0), "must be a positive number or None")
 
 
+BRAKE_PROBE = 0.01
+"""Pedal [-] at which :meth:`ForceMap.brake_range` measures the fall of the wheel force per pedal."""
+
+
 class ForceMap:
     """Static inverse of the vehicle model: wheel force <-> throttle and brake."""
 
@@ -81,31 +85,45 @@ class ForceMap:
         full = self.outputs(speed, 1.0, gear, payload=payload)
         return closed["traction_force"], full["traction_force"], full["effective_mass"]
 
-    def brake_capacity(self, speed, grade=0.0, payload=0.0) -> float:
-        """Brake force [N] at full pedal: the brakes' maximum, capped by tyre friction."""
-        ratio = self.model.params.driveline.gear_ratios[-1]
-        values = self.model.outputs([0.0, max(speed, 1.0), 0.0], [0.0, 1.0], [grade, 0.0, payload], ratio, 1.0, 1)
-        return float(values[self._names.index("brake_force")])
+    def brake_range(self, speed, gear, grade=0.0, payload=0.0) -> tuple[float, float]:
+        """``(per_pedal, most)``: how much the wheel force [N] falls per unit of brake pedal, and at full pedal.
+
+        At closed throttle in ``gear``; the wheel force is what accelerates the vehicle (the
+        model's traction minus brake force). Per unit of pedal below the tyres' limit it falls
+        by the brakes' maximum less the share that decelerates the engine and the wheels
+        through the driveline; at full pedal the tyre friction may cap it.
+        """
+        ratio = self.model.params.driveline.gear_ratios[gear - 1]
+        x, d = [0.0, max(speed, 1.0), 0.0], [grade, 0.0, payload]
+
+        def wheel_force(pedal):
+            out = dict(zip(self._names, (float(v) for v in self.model.outputs(x, [0.0, pedal], d, ratio, 1.0, gear))))
+            return out["traction_force"] - out["brake_force"]
+
+        free, light = wheel_force(0.0), wheel_force(BRAKE_PROBE)
+        return (free - light) / BRAKE_PROBE, free - wheel_force(1.0)
 
     def road_load(self, speed, grade, wind, payload=0.0) -> float:
         """Aero + rolling + grade force [N]."""
         o = self.outputs(speed, 0.0, self.model.params.launch.start_gear, grade, wind, payload)
         return o["aero_force"] + o["rolling_force"] + o["grade_force"]
 
-    def command(self, force, f0, f1, brake_max=None) -> tuple[float, float, float]:
+    def command(self, force, f0, f1, brake=None) -> tuple[float, float, float]:
         """``(throttle, brake, achieved_force)`` for a requested wheel force.
 
-        ``brake_max`` is the brake force at full pedal (default: the brakes' maximum; pass
-        :meth:`brake_capacity` to include the tyre limit). The brake force is taken linear
-        in the pedal up to it.
+        ``brake`` is ``(per_pedal, most)`` as :meth:`brake_range` gives it (default: the
+        brakes' maximum for both, as if the brake force lowered the wheel force one for one
+        without a tyre limit). The reduction is taken linear in the pedal up to ``most``; a
+        request beyond ``most`` gets full pedal.
         """
-        if brake_max is None:
-            brake_max = self.model.params.brakes.max_force
+        per_pedal, most = brake if brake is not None else (self.model.params.brakes.max_force,) * 2
         if force >= f0:
             throttle = min(1.0, (force - f0) / max(f1 - f0, 1e-9))
             return throttle, 0.0, f0 + throttle * (f1 - f0)
-        brake = min(1.0, (f0 - force) / brake_max)
-        return 0.0, brake, f0 - brake * brake_max
+        if f0 - force >= most:  # beyond what the brakes (or the tyres) give: full pedal
+            return 0.0, 1.0, f0 - most
+        pedal = min(1.0, (f0 - force) / per_pedal)
+        return 0.0, pedal, f0 - min(pedal * per_pedal, most)
 
 
 class PIController(Controller):
@@ -140,8 +158,8 @@ class PIController(Controller):
         limited = requested
         if s.comfort is not None:
             limited = min(max(requested, load - m_eff * s.comfort.decel), load + m_eff * s.comfort.accel)
-        brake_max = self.map.brake_capacity(v, preview.grade[0], observation.payload)
-        throttle, brake, achieved = self.map.command(limited, f0, f1, brake_max)
+        brake_range = self.map.brake_range(v, observation.gear, preview.grade[0], observation.payload)
+        throttle, brake, achieved = self.map.command(limited, f0, f1, brake_range)
         gain = kp / s.ti
         if s.anti_windup == "back_calculation":
             tt = s.tracking_time or s.ti
