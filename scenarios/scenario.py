@@ -543,8 +543,9 @@ def _cycle(reader, ref, base: Path) -> Cycle:
             return wltc(wltc_class)
         except ImportError as exc:
             reader.fail("reference.cycle", name, str(exc))
-    if cycle_file(name, base) is not None:
-        return load_cycle_csv(cycle_file(name, base))
+    path = cycle_file(name, base)
+    if path is not None:
+        return load_cycle_csv(path)
     reader.fail("reference.cycle", name, "must be 'NEDC', 'WLTC <class>' or the path of a CSV file")
 
 

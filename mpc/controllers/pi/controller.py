@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from speedmpc.models.checks import is_real, require, require_choice, require_flag, require_positive
+from speedmpc.models.compiled import NumpyCall
 from speedmpc.models.dynamics import VehicleModel
 from speedmpc.mpc.controllers.base import OK, Command, Controller, Observation
 from speedmpc.scenarios.case import ComfortLimits
@@ -64,6 +65,8 @@ class PISettings:
 
 BRAKE_PROBE = 0.01
 """Pedal [-] at which :meth:`ForceMap.brake_range` measures the fall of the wheel force per pedal."""
+_PEDALS = np.array([[0.0, 0.0, 0.0], [0.0, BRAKE_PROBE, 1.0]])
+"""Closed throttle and the brake pedals of :meth:`ForceMap.brake_range` (free, probe, full)."""
 
 
 class ForceMap:
@@ -72,6 +75,8 @@ class ForceMap:
     def __init__(self, model: VehicleModel):
         self.model = model
         self._names = model.outputs.name_out()
+        self._three_pedals = NumpyCall(model.outputs.map(3))
+        """The model outputs at the three brake pedals of :meth:`brake_range`, in one call."""
 
     def outputs(self, speed, load, gear, grade=0.0, wind=0.0, payload=0.0) -> dict[str, float]:
         """Model outputs at a settled engine load (throttle = load) in ``gear``."""
@@ -94,14 +99,12 @@ class ForceMap:
         through the driveline; at full pedal the tyre friction may cap it.
         """
         ratio = self.model.params.driveline.gear_ratios[gear - 1]
-        x, d = [0.0, max(speed, 1.0), 0.0], [grade, 0.0, payload]
-
-        def wheel_force(pedal):
-            out = dict(zip(self._names, (float(v) for v in self.model.outputs(x, [0.0, pedal], d, ratio, 1.0, gear))))
-            return out["traction_force"] - out["brake_force"]
-
-        free, light = wheel_force(0.0), wheel_force(BRAKE_PROBE)
-        return (free - light) / BRAKE_PROBE, free - wheel_force(1.0)
+        x = np.tile([[0.0], [max(speed, 1.0)], [0.0]], 3)
+        d = np.tile([[grade], [0.0], [payload]], 3)
+        held = np.ones((1, 3))
+        out = self._three_pedals(x, _PEDALS, d, ratio * held, held, gear * held)
+        free, light, full = (out[self._names.index("traction_force")] - out[self._names.index("brake_force")]).ravel()
+        return float((free - light) / BRAKE_PROBE), float(free - full)
 
     def road_load(self, speed, grade, wind, payload=0.0) -> float:
         """Aero + rolling + grade force [N]."""
