@@ -8,7 +8,8 @@ speed [m/s] (positive against the vehicle) and payload mass [kg].
 
 Forces, per driven vehicle (SI units):
 
-* engine speed ``ω_e = smax(ω_in, ω_launch(throttle))`` where ``ω_in = i_g i_f v / r``
+* engine speed ``ω_e = smax(ω_in, ω_launch(throttle))`` where ``ω_in = i v / r`` with the
+  overall ratio ``i = i_g i_f`` of the engaged gear (gearbox ratio times that gear's final drive)
   (``smax``/``smin`` are softplus-smoothed max/min, exact to rounding away from the corner):
   floored at idle, held at the launch speed while the launch device slips during a start
   (torque converter with the thesis's torque-ratio table for the car, clutch for the
@@ -16,13 +17,13 @@ Forces, per driven vehicle (SI units):
 * engine torque ``T_e = load · T_max(ω_e) − (1 − load) · c · T_fric(ω_e)`` with the
   smoothed full-load curve ``T_max`` (0 above cut-off) and closed-throttle drag
   ``T_fric`` acting only through a coupled driveline (``c = ∂ω_e/∂ω_in``);
-* drive force ``F_e = σ η i_g i_f TR T_e / r``; ``σ`` is the shift torque factor, ``TR``
+* drive force ``F_e = σ η i TR T_e / r``; ``σ`` is the shift torque factor, ``TR``
   the converter torque ratio; tyre limit ``F_lim = μ N_driven``, ``N_driven`` with load transfer;
 * aero ``F_a = ½ ρ C_d A (v + v_w)|v + v_w|``; rolling ``F_r = C_r m g cos θ · tanh(v/v₀)``;
   grade ``F_g = m g sin θ``; brake ``F_b = smin(brake · F_b,max, μ m g cos θ) · tanh(v/v₀)``;
   the converter's lock-up clutch makes ``TR = 1`` once the driveline is coupled;
 * ``dv/dt = smin(a_grip, a_slip)``: with grip ``a_grip = (F_e − R)/m_eff``,
-  ``m_eff = m + J_w/r² + c J_e (i_g i_f / r)²``, ``R = F_a + F_r + F_g + F_b``; with the driven
+  ``m_eff = m + J_w/r² + c J_e (i / r)²``, ``R = F_a + F_r + F_g + F_b``; with the driven
   tyres slipping ``a_slip = (F_lim − F_a − F_r − F_g − (1 − f) F_b)/m_v``,
   ``m_v = m + J_w,undriven/r²`` (the engine and the driven wheels no longer load the vehicle;
   the driven wheels' brake share ``f`` is held by the slipping tyres);
@@ -93,9 +94,11 @@ class VehicleModel:
     converter_curve : SmoothCurve or None
         Smoothed torque ratio over speed ratio, for a torque-converter launch.
     ode : casadi.Function
-        ``(x, u, d, gear_ratio, shift_factor) -> xdot``: the plant with a discrete gear.
+        ``(x, u, d, overall_ratio, shift_factor) -> xdot``: the plant with a discrete gear,
+        ``overall_ratio`` being that gear's gearbox ratio times its final drive
+        (:attr:`speedmpc.models.params.Driveline.overall_ratios`).
     outputs : casadi.Function
-        ``(x, u, d, gear_ratio, shift_factor, gear_number) -> OUTPUT_NAMES``.
+        ``(x, u, d, overall_ratio, shift_factor, gear_number) -> OUTPUT_NAMES``.
     ode_smooth : casadi.Function
         ``(x, u, d) -> xdot`` with the smooth symbolic gear logic (for optimisation).
     outputs_smooth : casadi.Function
@@ -135,19 +138,21 @@ def fit_torque_curve(params: VehicleParams) -> SmoothCurve:
 
 
 def undriven_wheel_inertia(params: VehicleParams) -> float:
-    """Inertia of the undriven wheels [kg·m²]: none with all-wheel drive, else half of all wheels'.
+    """Inertia of the undriven wheels [kg·m²]: ``tyres.undriven_inertia_fraction`` of all wheels'.
 
-    A vehicle file gives the inertia of all wheels and the driven axle; the wheels are taken
-    alike on two axles, so with one axle driven half of the inertia is undriven.
+    Without that field: none with all-wheel drive, else half (alike wheels on two axles, one
+    driven); a vehicle with more undriven wheels (a truck's front and tag axles) states its share.
     """
-    return 0.0 if params.tyres.driven_axle == "all" else 0.5 * params.tyres.wheel_inertia
+    return params.tyres.undriven_inertia_share * params.tyres.wheel_inertia
 
 
 def _forces(
-    p: VehicleParams, torque: SmoothCurve, converter: SmoothCurve | None, x, u, d, ratio, shift_factor,
+    p: VehicleParams, torque: SmoothCurve, converter: SmoothCurve | None, x, u, d, overall, shift_factor,
     select_piece: bool = False,
 ):
     """All model quantities as CasADi expressions; returns ``(xdot, outputs_dict)``.
+
+    ``overall`` is the overall ratio of the engaged gear (gearbox times final drive).
 
     ``select_piece`` is passed to :meth:`SmoothCurve.symbolic` (the form that is cheaper to
     differentiate, the same values).
@@ -158,13 +163,12 @@ def _forces(
     grade, headwind, payload = d[0], d[1], d[2]
     mass = body.mass + payload
     r = tyres.radius
-    overall = ratio * dl.final_drive
 
     input_speed = v * overall * (1.0 / r)
     # The launch device slips only while the vehicle starts: above the road speed at which
     # the start gear reaches the launch speed it is closed (clutch engaged, converter locked
     # up), and a lugging engine in a high gear is floored at idle only.
-    lock_speed = lau.launch_speed * r / (dl.gear_ratios[lau.start_gear - 1] * dl.final_drive)
+    lock_speed = lau.launch_speed * r / dl.overall_ratios[lau.start_gear - 1]
     launching = smooth_step((1.2 * lock_speed - v) * (1.0 / (0.05 * lock_speed)))
     launch_speed = eng.idle_speed + launching * throttle * (lau.launch_speed - eng.idle_speed)
     slip_width = 0.05 * eng.idle_speed
@@ -195,7 +199,17 @@ def _forces(
     static_driven = tyres.driven_load_fraction * normal
     limit = positive_part(mu * (static_driven - transfer * (aero + rolling + grade_force)) / (1.0 - mu * transfer))
     force_width = 0.01 * mu * body.mass * GRAVITY
-    brake_force = smooth_min(brake * p.brakes.max_force, mu * normal, force_width) * fade
+    clamp = brake * p.brakes.max_force
+    held = smooth_min(clamp, mu * normal, force_width)
+    brake_force = held * fade
+    # The brakes act with the static load shares. The part of the driven wheels' brake torque
+    # beyond what their tyres pass to the road does not vanish: it acts against the drive
+    # torque on the same wheels and absorbs up to all of it (the wheels then stay locked).
+    # Exactly zero unless the pedal asks for more than the tyres give (relative smoothing).
+    driven_excess = tyres.driven_load_fraction * (clamp - held) * fade
+    absorbed = positive_part(
+        smooth_min(driven_excess, positive_part(drive_force), 0.01 * driven_excess + 1e-9 * force_width)
+    )
 
     # With grip the drive force accelerates the vehicle, all wheels and the coupled engine;
     # with the driven tyres at their limit they slip, and the engine and the driven wheels no
@@ -203,8 +217,9 @@ def _forces(
     resistance = aero + rolling + grade_force + brake_force
     grip_mass = mass + tyres.wheel_inertia / r**2 + coupled * dl.engine_inertia * (overall / r) ** 2
     vehicle_mass = mass + undriven_wheel_inertia(p) / r**2
-    grip_accel = (drive_force - resistance) / grip_mass
-    # The brakes act with the static load shares: the driven wheels' share is held by the tyres' limit.
+    grip_accel = (drive_force - absorbed - resistance) / grip_mass
+    # Slipping (spinning) driven wheels pass the limit forward whatever their brakes hold:
+    # this branch is the smaller one only when the drive exceeds the driven brakes and the limit.
     undriven_brake = (1.0 - tyres.driven_load_fraction) * brake_force
     slip_accel = (limit - aero - rolling - grade_force - undriven_brake) / vehicle_mass
     accel = smooth_min(grip_accel, slip_accel, force_width / vehicle_mass)
@@ -250,17 +265,19 @@ def build_vehicle(params: VehicleParams) -> VehicleModel:
     x = ca.SX.sym("x", len(STATE_NAMES))
     u = ca.SX.sym("u", len(INPUT_NAMES))
     d = ca.SX.sym("d", len(DISTURBANCE_NAMES))
-    ratio = ca.SX.sym("gear_ratio")
+    ratio = ca.SX.sym("overall_ratio")
     shift = ca.SX.sym("shift_factor")
     gear = ca.SX.sym("gear")
 
     xdot, out = _forces(params, torque, converter, x, u, d, ratio, shift)
-    ode = ca.Function("ode", [x, u, d, ratio, shift], [xdot], ["x", "u", "d", "gear_ratio", "shift_factor"], ["xdot"])
+    ode = ca.Function(
+        "ode", [x, u, d, ratio, shift], [xdot], ["x", "u", "d", "overall_ratio", "shift_factor"], ["xdot"]
+    )
     outputs = ca.Function(
         "outputs",
         [x, u, d, ratio, shift, gear],
         [gear] + [out[k] for k in OUTPUT_NAMES[1:]],
-        ["x", "u", "d", "gear_ratio", "shift_factor", "gear_number"],
+        ["x", "u", "d", "overall_ratio", "shift_factor", "gear_number"],
         list(OUTPUT_NAMES),
     )
     ode_smooth, outputs_smooth = _smooth_functions(
@@ -303,7 +320,7 @@ def _check_test_point(model: VehicleModel) -> None:
     u0 = [0.5, 0.0]
     d0 = [0.0, 0.0, 0.0]
     values = [
-        model.ode(x0, u0, d0, p.driveline.gear_ratios[-1], 1.0),
+        model.ode(x0, u0, d0, p.driveline.overall_ratios[-1], 1.0),
         model.ode_smooth(x0, u0, d0),
         model.ode_predict(x0, u0, d0, 0.5, p.n_gears),
     ]

@@ -2,13 +2,14 @@
 
 The schedule gives, at throttle ``u`` in [0, 1], an upshift engine speed
 ``up(u) = up0 + u (up1 - up0)`` and a downshift engine speed ``down(u)`` likewise.
-Because the file loader checks ``down(u) < up(u) * min(i_{k+1}/i_k)``, an upshift never
-lands below the downshift threshold of the new gear, so shifts cannot chatter.
+Because the file loader checks ``down(u) < up(u) * min(i_{k+1}/i_k)`` (``i_k`` the overall
+ratio of gear ``k``, gearbox ratio times that gear's final drive), an upshift never lands
+below the downshift threshold of the new gear, so shifts cannot chatter.
 
 * :class:`Gearbox` is the *discrete* gear state of the simulated plant: it shifts between
   integration steps, one gear at a time, keeps a minimum time in gear, and reduces the
   transmitted torque for the shift duration. A fixed-gear mode never shifts.
-* :func:`smooth_gear` is the *smooth symbolic* form for optimisation: the gear ratio as a
+* :func:`smooth_gear` is the *smooth symbolic* form for optimisation: the overall ratio as a
   sum of tanh steps centred in each hysteresis band. Away from the bands it equals the
   discrete ratio (to 7e-4 of a ratio step at the band edges, far less beyond). Anchored at
   the engaged gear, the steps move to the band edges the discrete gearbox shifts at, which
@@ -45,8 +46,7 @@ def shift_speeds(params: VehicleParams, throttle):
 
 def gearbox_input_speed(params: VehicleParams, speed, gear: int):
     """Speed of the gearbox input shaft [rad/s] in a gear (1-based) at a road speed [m/s]."""
-    d = params.driveline
-    return speed * d.gear_ratios[gear - 1] * d.final_drive / params.tyres.radius
+    return speed * params.driveline.overall_ratios[gear - 1] / params.tyres.radius
 
 
 def band_speeds(params: VehicleParams, throttle):
@@ -58,19 +58,19 @@ def band_speeds(params: VehicleParams, throttle):
         ``(v_down, v_up)`` for each pair of gears from ``start_gear``: above ``v_up`` gear
         ``k`` upshifts, below ``v_down`` gear ``k+1`` downshifts.
     """
-    d = params.driveline
+    ratios = params.driveline.overall_ratios
     up, down = shift_speeds(params, throttle)
-    r, i_f = params.tyres.radius, d.final_drive
+    r = params.tyres.radius
     bands = []
     for k in range(params.launch.start_gear, params.n_gears):
-        v_up = up * r / (d.gear_ratios[k - 1] * i_f)
-        v_down = down * r / (d.gear_ratios[k] * i_f)
+        v_up = up * r / ratios[k - 1]
+        v_down = down * r / ratios[k]
         bands.append((v_down, v_up))
     return bands
 
 
 def smooth_gear(params: VehicleParams, speed, throttle, engaged_gear=None, min_width: float = 0.0):
-    """Smooth gear ratio and (fractional) gear number at a road speed and throttle.
+    """Smooth overall ratio and (fractional) gear number at a road speed and throttle.
 
     Parameters
     ----------
@@ -90,9 +90,9 @@ def smooth_gear(params: VehicleParams, speed, throttle, engaged_gear=None, min_w
     Returns
     -------
     ratio, gear
-        The blended gearbox ratio and the blended 1-based gear number.
+        The blended overall ratio (gearbox times final drive) and the blended 1-based gear number.
     """
-    ratios = params.driveline.gear_ratios
+    ratios = params.driveline.overall_ratios
     k0 = params.launch.start_gear
     ratio = ratios[k0 - 1]
     gear = float(k0)
@@ -151,8 +151,8 @@ class Gearbox:
 
     @property
     def ratio(self) -> float:
-        """Ratio of the engaged gear."""
-        return self.params.driveline.gear_ratios[self.gear - 1]
+        """Overall ratio of the engaged gear (gearbox times final drive): the model's ``overall_ratio`` input."""
+        return self.params.driveline.overall_ratios[self.gear - 1]
 
     @property
     def shift_factor(self) -> float:

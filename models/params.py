@@ -66,6 +66,16 @@ class Tyres:
     """``all``, ``rear`` or ``front``."""
     driven_load_fraction: float
     """Static share of the weight on the driven wheels [-] (1 for all-wheel drive)."""
+    undriven_inertia_fraction: float | None = None
+    """Share of ``wheel_inertia`` in the undriven wheels [-]; ``None``: 0 with all-wheel drive,
+    else 0.5 (two alike axles, one driven). See :attr:`undriven_inertia_share`."""
+
+    @property
+    def undriven_inertia_share(self) -> float:
+        """Share of the wheel inertia in the undriven wheels [-]: the given one, else the default."""
+        if self.undriven_inertia_fraction is not None:
+            return self.undriven_inertia_fraction
+        return 0.0 if self.driven_axle == "all" else 0.5
 
 
 @dataclass(frozen=True)
@@ -74,12 +84,25 @@ class Driveline:
 
     gear_ratios: tuple[float, ...]
     """Gearbox ratios i_g, first gear first, strictly decreasing [-]."""
-    final_drive: float
-    """Final-drive ratio i_f [-]."""
+    final_drive: float | tuple[float, ...]
+    """Final-drive ratio i_f [-]: one for all gears, or one per gear (a dual-clutch gearbox's
+    two output shafts give two final drives)."""
     efficiency: float
     """Driveline efficiency η in (0, 1] [-]."""
     engine_inertia: float
     """Engine (flywheel) inertia [kg·m²]."""
+
+    @property
+    def final_drives(self) -> tuple[float, ...]:
+        """The final-drive ratio of each gear, first gear first [-]."""
+        if isinstance(self.final_drive, tuple):
+            return self.final_drive
+        return (self.final_drive,) * len(self.gear_ratios)
+
+    @property
+    def overall_ratios(self) -> tuple[float, ...]:
+        """Overall ratio ``i_g i_f`` of each gear, engine speed over wheel speed, first gear first [-]."""
+        return tuple(g * f for g, f in zip(self.gear_ratios, self.final_drives))
 
 
 @dataclass(frozen=True)
@@ -90,8 +113,6 @@ class Engine:
     """Dyno-point engine speeds [rad/s], strictly increasing, last one the cut-off."""
     curve_torques: tuple[float, ...]
     """Full-load torque at ``curve_speeds`` [N·m], non-negative, 0 at the cut-off."""
-    reconstructed_from_speed: float
-    """Points at or above this speed [rad/s] are reconstructed, not measured."""
     max_fit_deviation: float
     """Largest allowed deviation of the smoothed curve from the points [N·m]."""
     idle_speed: float
@@ -104,6 +125,9 @@ class Engine:
     """Engine drag torque at closed throttle, at the cut-off speed [N·m]."""
     torque_time_constant: float
     """First-order time constant of the torque build-up (turbo lag) [s]."""
+    reconstructed_from_speed: float | None = None
+    """Points at or above this speed [rad/s] are reconstructed, not measured; ``None``: the
+    file singles out no point (the curve's own ``basis`` applies to all)."""
 
 
 @dataclass(frozen=True)

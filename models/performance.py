@@ -93,7 +93,7 @@ class VehiclePerformance:
 def _full_load_outputs(model: VehicleModel, speeds: np.ndarray, gear: int) -> dict[str, np.ndarray]:
     """The model outputs at full load in ``gear`` at constant road speeds on a flat road."""
     n = len(speeds)
-    ratio = model.params.driveline.gear_ratios[gear - 1]
+    ratio = model.params.driveline.overall_ratios[gear - 1]
     x = np.vstack([np.zeros(n), speeds, np.ones(n)])
     u = np.vstack([np.ones(n), np.zeros(n)])
     out = model.outputs.map(n)(x, u, np.zeros((3, n)), np.full((1, n), ratio), np.ones((1, n)), np.full((1, n), gear))
@@ -121,11 +121,11 @@ def inspect_vehicle(model: VehicleModel) -> VehiclePerformance:
     torque = model.full_load_torque(engine_speed)
     traction = []
     for gear in range(1, p.n_gears + 1):
-        per_speed = r / (d.gear_ratios[gear - 1] * d.final_drive)
+        per_speed = r / d.overall_ratios[gear - 1]
         lowest = max(e.idle_speed, p.launch.launch_speed)
         speeds = np.linspace(lowest * per_speed, e.cutoff_speed * per_speed, CURVE_POINTS)
         # the engine's full-load torque at the wheels, limited by the tyres (launch device closed, no shift)
-        wheel = d.efficiency * d.gear_ratios[gear - 1] * d.final_drive * model.full_load_torque(speeds / per_speed) / r
+        wheel = d.efficiency * d.overall_ratios[gear - 1] * model.full_load_torque(speeds / per_speed) / r
         limit = _full_load_outputs(model, speeds, gear)["traction_limit"]
         traction.append(TractionCurve(gear, speeds, np.minimum(wheel, limit)))
     road_speed = np.linspace(0.0, max(c.speed[-1] for c in traction), CURVE_POINTS)

@@ -40,7 +40,7 @@ def acceleration(
     """Acceleration [m/s²] at a speed with the engine settled at ``load`` (throttle = load)."""
     p = model.params
     xdot = model.ode(
-        [0.0, speed, load], [load, brake], [grade, headwind, payload], p.driveline.gear_ratios[gear - 1], 1.0
+        [0.0, speed, load], [load, brake], [grade, headwind, payload], p.driveline.overall_ratios[gear - 1], 1.0
     )
     return float(xdot[1])
 
@@ -91,8 +91,7 @@ def _gearbox_holds(params, speed: float, load: float, gear: int) -> bool:
 def top_speed(model: VehicleModel, gear: int, grade: float = 0.0, headwind: float = 0.0, payload: float = 0.0) -> float:
     """Highest speed [m/s] at which full throttle in ``gear`` still gives a >= 0."""
     p = model.params
-    d = p.driveline
-    v_cut = p.engine.cutoff_speed * p.tyres.radius / (d.gear_ratios[gear - 1] * d.final_drive)
+    v_cut = p.engine.cutoff_speed * p.tyres.radius / p.driveline.overall_ratios[gear - 1]
     speeds = np.linspace(1.0, v_cut, 400)
     acc = np.array([acceleration(model, v, 1.0, gear, 0.0, grade, headwind, payload) for v in speeds])
     negative = np.nonzero(acc < 0)[0]

@@ -5,11 +5,12 @@ Every numeric parameter is written as an inline table that carries its source::
     mass = { value = 1645.0, unit = "kg", basis = "thesis", source = "thesis Table 1" }
 
 ``unit`` must be the one the field expects (rpm and km/h are accepted only where named
-here and converted to SI on load); ``basis`` says whether the value is from the thesis,
-a datasheet, a physical correction (then ``thesis_value`` records the thesis's value),
-an assumption, a reconstruction or a calibration (then ``range`` gives the documented
-physical range it was calibrated within). Text fields (``driven_axle``, ``device``)
-carry ``value``, ``basis`` and ``source`` too.
+here and converted to SI on load); ``basis`` says where the value comes from
+(:data:`BASES`: the thesis, a datasheet, physics, an assumption, a reconstruction, a
+derivation or a calibration). Only ``calibrated`` requires a further key (``range``, the
+documented physical range it was calibrated within); any basis but ``thesis`` may record
+the published thesis value it replaces in ``thesis_value``. Text fields (``driven_axle``,
+``device``) carry ``value``, ``basis`` and ``source`` too.
 
 All problems raise :class:`speedmpc.models.errors.VehicleFileError` naming the file, the field,
 the value and what is allowed.
@@ -39,7 +40,17 @@ from speedmpc.models.params import (
     VehicleParams,
 )
 
-BASES = ("thesis", "datasheet", "physical", "assumed", "reconstructed", "calibrated", "derived")
+BASES = {
+    "thesis": "the thesis's own value (`thesis_value` is not allowed: there is nothing it replaces)",
+    "datasheet": "a manufacturer's or other published datasheet, cited in `source`",
+    "physical": "a physically based value (textbook range, measurement practice), e.g. one that replaces an "
+    "implausible thesis value",
+    "assumed": "an assumption, with its reasoning in `source`",
+    "reconstructed": "reconstructed from other published data (e.g. rated power and torque)",
+    "calibrated": "fitted to validation rows; requires `range`, the documented physical range it lies in",
+    "derived": "computed from other values, the computation in `source`",
+}
+"""Allowed ``basis`` values and what each means and requires."""
 
 
 @dataclass(frozen=True)
@@ -160,8 +171,7 @@ ENTRY_FIELDS = (
     ),
     FieldDoc(
         "basis",
-        "Where the value comes from: `physical` replaces an implausible thesis value, `calibrated` was fitted to "
-        "validation rows.",
+        "Where the value comes from: " + "; ".join(f"`{b}`: {meaning}" for b, meaning in BASES.items()) + ".",
         kind="text",
         allowed="one of " + ", ".join(f"`{b}`" for b in BASES),
     ),
@@ -173,10 +183,11 @@ ENTRY_FIELDS = (
     ),
     FieldDoc(
         "thesis_value",
-        "The thesis's value that this one replaces.",
+        "The published thesis value that this one replaces, where there is one (a record, not used by the model).",
         kind="number",
+        allowed="of the field's kind (a number, a list of numbers or a text)",
         required=False,
-        default_note='none; required with `basis = "physical"`',
+        default_note='none: the value replaces no thesis value; not allowed with `basis = "thesis"`',
     ),
     FieldDoc(
         "range",
@@ -198,7 +209,7 @@ class _Field:
     shown in the vehicle-file reference; ``allowed_text`` states the value checks in words.
     """
 
-    kind: str  # "number", "numbers", "text", "integer"
+    kind: str  # "number", "numbers", "number_or_numbers" (one or a list), "text", "integer"
     unit: str = "-"
     scale: float = 1.0
     check: Callable[[object], str | None] | None = None
@@ -302,6 +313,22 @@ def _ratios(v):
     return None
 
 
+def _per_gear(low: float, high: float):
+    """A check of one number or a list of numbers (one per gear, counted by :func:`consistency_problem`)."""
+    text = f"one number for all gears or a list of one per gear, each in [{low:g}, {high:g}]"
+
+    @_allows(text)
+    def check(v):
+        values = v if isinstance(v, tuple) else (v,)
+        if not values:
+            return "must be a number or a non-empty list of numbers"
+        if any(not low <= x <= high for x in values):
+            return f"must lie in [{low:g}, {high:g}]"
+        return None
+
+    return check
+
+
 @_allows("at least 4 points, all >= 0")
 def _torques(v):
     if len(v) < 4:
@@ -365,6 +392,16 @@ SCHEMA: dict[str, dict[str, _Field]] = {
             meaning="Static share of the vehicle weight on the driven wheels (sets the traction limit).",
             rule='must be 1 when `driven_axle = "all"`',
         ),
+        "undriven_inertia_fraction": _Field(
+            "number",
+            "-",
+            check=_closed_unit_interval,
+            required=False,
+            meaning="Share of `tyres.wheel_inertia` in the undriven wheels: what the vehicle still accelerates "
+            "when the driven tyres slip (e.g. 1/3 for a 4x2 truck with twin rear tyres, 2 of 6 alike wheels).",
+            rule='must be 0 when `driven_axle = "all"`',
+            default_note='0 with `driven_axle = "all"`, else 0.5 (alike wheels on two axles, one of them driven)',
+        ),
     },
     "driveline": {
         "gear_ratios": _Field(
@@ -373,7 +410,14 @@ SCHEMA: dict[str, dict[str, _Field]] = {
             check=_items(0.1, 30.0, 32, _ratios),
             meaning="Gearbox ratios i_g, first gear first; their number is the gears'.",
         ),
-        "final_drive": _Field("number", "-", check=_between(0.5, 20.0), meaning="Final-drive ratio i_f."),
+        "final_drive": _Field(
+            "number_or_numbers",
+            "-",
+            check=_per_gear(0.5, 20.0),
+            meaning="Final-drive ratio i_f: one for all gears, or one per gear (a dual-clutch gearbox has one per "
+            "output shaft); the overall ratio of a gear is i_g i_f.",
+            rule="a list holds as many numbers as `driveline.gear_ratios`",
+        ),
         "efficiency": _Field("number", "-", check=_between(0.5, 1.0), meaning="Driveline efficiency η."),
         "engine_inertia": _Field("number", "kg m^2", check=_between(0.0, 50.0), meaning="Engine (flywheel) inertia."),
     },
@@ -398,8 +442,10 @@ SCHEMA: dict[str, dict[str, _Field]] = {
             "rpm",
             RPM,
             check=_between(0.0, 25000.0),
+            required=False,
             meaning="Curve points at or above this speed are reconstructed (from rated data), not measured; "
-            "the lowest curve speed means all are.",
+            "the lowest curve speed means all are (a record, not used by the model).",
+            default_note="none: no point is singled out; the `basis` of `engine.curve_torques` applies to every point",
         ),
         "max_fit_deviation": _Field(
             "number",
@@ -701,7 +747,14 @@ def consistency_problem(p: VehicleParams) -> tuple[str, object, str] | None:
         )
     if down[0] < e.idle_speed:
         return "shifting.downshift_speed", [rpm(x) for x in down], f"must not be below idle ({rpm(e.idle_speed)} rpm)"
-    ratios = p.driveline.gear_ratios
+    dl = p.driveline
+    if isinstance(dl.final_drive, tuple) and len(dl.final_drive) != p.n_gears:
+        return (
+            "driveline.final_drive",
+            list(dl.final_drive),
+            f"must be one number or a list of one per gear ({p.n_gears} numbers, as driveline.gear_ratios)",
+        )
+    ratios = dl.overall_ratios
     if len(ratios) > 1:
         step = min(b / a for a, b in zip(ratios, ratios[1:]))
         for i, label in enumerate(("0", "full")):
@@ -709,11 +762,17 @@ def consistency_problem(p: VehicleParams) -> tuple[str, object, str] | None:
                 return (
                     "shifting.downshift_speed",
                     [rpm(x) for x in down],
-                    f"at {label} throttle must stay below upshift speed x largest ratio step "
+                    f"at {label} throttle must stay below upshift speed x largest overall-ratio step "
                     f"({rpm(up[i] * step)} rpm) so that shifts cannot chatter",
                 )
     if p.tyres.driven_axle == "all" and p.tyres.driven_load_fraction != 1.0:
         return "tyres.driven_load_fraction", p.tyres.driven_load_fraction, "must be 1 when driven_axle = 'all'"
+    if p.tyres.driven_axle == "all" and p.tyres.undriven_inertia_fraction not in (None, 0.0):
+        return (
+            "tyres.undriven_inertia_fraction",
+            p.tyres.undriven_inertia_fraction,
+            "must be 0 when driven_axle = 'all' (no wheel is undriven)",
+        )
     return None
 
 
@@ -786,9 +845,10 @@ def _entry(entry, spec: _Field, dotted: str, path) -> tuple[object, Provenance]:
         if not is_integer(value):
             raise VehicleFileError(path, dotted, value, "must be an integer")
         converted = value
-    elif spec.kind == "number":
+    elif spec.kind == "number" or (spec.kind == "number_or_numbers" and not isinstance(value, list)):
         if not _number(value):
-            raise VehicleFileError(path, dotted, value, f"must be a finite number (in {spec.unit})")
+            what = "a finite number" if spec.kind == "number" else "a finite number or a list of finite numbers"
+            raise VehicleFileError(path, dotted, value, f"must be {what} (in {spec.unit})")
         converted = float(value)
     else:
         if not isinstance(value, list) or not all(_number(x) for x in value):
@@ -809,19 +869,37 @@ def _entry(entry, spec: _Field, dotted: str, path) -> tuple[object, Provenance]:
             and allowed_range[0] <= allowed_range[1]
         ):
             raise VehicleFileError(path, f"{dotted}.range", allowed_range, "must be [low, high] with low <= high")
-        if spec.kind not in ("number", "integer"):
+        if spec.kind not in ("number", "integer") and not isinstance(converted, float):
             raise VehicleFileError(path, f"{dotted}.range", allowed_range, "a range is only allowed on a single number")
         if not allowed_range[0] <= value <= allowed_range[1]:
             raise VehicleFileError(path, dotted, value, f"must lie inside its documented range {allowed_range}")
         allowed_range = tuple(float(x) for x in allowed_range)
     if basis == "calibrated" and allowed_range is None:
         raise VehicleFileError(path, f"{dotted}.range", None, "a calibrated value needs its documented physical range")
-    if basis == "physical" and "thesis_value" not in entry:
-        raise VehicleFileError(
-            path, f"{dotted}.thesis_value", None, "a physical correction must record the thesis value"
-        )
+    if "thesis_value" in entry:
+        _check_thesis_value(entry["thesis_value"], basis, spec, f"{dotted}.thesis_value", path)
     if isinstance(converted, float):
         converted *= spec.scale
     elif isinstance(converted, tuple):
         converted = tuple(x * spec.scale for x in converted)
     return converted, Provenance(source, basis, entry.get("thesis_value"), allowed_range)
+
+
+def _check_thesis_value(thesis_value, basis: str, spec: _Field, dotted: str, path) -> None:
+    """``thesis_value``: of the field's kind, and not on a value that is the thesis's own."""
+    if basis == "thesis":
+        raise VehicleFileError(
+            path, dotted, thesis_value, "not allowed with basis = 'thesis': the value is the thesis's own"
+        )
+    if spec.kind == "text":
+        ok = isinstance(thesis_value, str) and bool(thesis_value.strip())
+    elif spec.kind in ("number", "integer"):
+        ok = _number(thesis_value)
+    else:
+        is_list = isinstance(thesis_value, list) and all(_number(x) for x in thesis_value)
+        ok = is_list or (spec.kind == "number_or_numbers" and _number(thesis_value))
+    if not ok:
+        kind = {"text": "a text", "number": "a finite number", "integer": "a finite number"}.get(
+            spec.kind, "a list of finite numbers"
+        )
+        raise VehicleFileError(path, dotted, thesis_value, f"must be {kind} like the field's value")

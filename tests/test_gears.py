@@ -87,7 +87,7 @@ def test_smooth_logic_matches_discrete_ratio_away_from_shift_points(name, thrott
     v, u = ca.SX.sym("v"), ca.SX.sym("u")
     ratio_fn = ca.Function("ratio", [v, u], [smooth_gear(params, v, u)[0]])
     bands = band_speeds(params, throttle)
-    steps = np.abs(np.diff(params.driveline.gear_ratios))
+    steps = np.abs(np.diff(params.driveline.overall_ratios))
     top = bands[-1][1] * 1.3
     checked = 0
     for speed in np.linspace(0.2, top, 3000):
@@ -95,7 +95,7 @@ def test_smooth_logic_matches_discrete_ratio_away_from_shift_points(name, thrott
             continue
         gear = schedule_gear(params, speed, throttle)
         # away from the bands, rising and falling histories agree on this gear
-        discrete = params.driveline.gear_ratios[gear - 1]
+        discrete = params.driveline.overall_ratios[gear - 1]
         assert float(ratio_fn(speed, throttle)) == pytest.approx(discrete, abs=1e-3 * steps.max())
         checked += 1
     assert checked > 1000

@@ -60,8 +60,8 @@ def golf(tmp_path_factory):
 
 def _outputs(model, speed, gear, load=1.0, brake=0.0):
     p = model.params
-    values = model.outputs([0.0, speed, load], [load, brake], [0.0, 0.0, 0.0], p.driveline.gear_ratios[gear - 1], 1.0,
-                           gear)
+    ratio = p.driveline.overall_ratios[gear - 1]
+    values = model.outputs([0.0, speed, load], [load, brake], [0.0, 0.0, 0.0], ratio, 1.0, gear)
     return {n: float(v) for n, v in zip(model.outputs.name_out(), values)}
 
 

@@ -68,7 +68,7 @@ def _softplus(z):
 
 
 def _smooth_gear(p, speed, throttle, engaged=None, min_width=0.0):
-    ratios = p.driveline.gear_ratios
+    ratios = p.driveline.overall_ratios
     k0 = p.launch.start_gear
     ratio, gear = np.full_like(speed, ratios[k0 - 1]), np.full_like(speed, float(k0))
     for j, (v_down, v_up) in enumerate(band_speeds(p, throttle)):
@@ -88,9 +88,9 @@ def _reference(model, x, u, d, ratio, shift):
     throttle, brake = u
     grade, headwind, payload = d
     mass, r = body.mass + payload, tyres.radius
-    overall = ratio * dl.final_drive
+    overall = ratio
     input_speed = v * overall / r
-    lock_speed = lau.launch_speed * r / (dl.gear_ratios[lau.start_gear - 1] * dl.final_drive)
+    lock_speed = lau.launch_speed * r / dl.overall_ratios[lau.start_gear - 1]
     launching = 1.0 - _step((v - 1.2 * lock_speed) / (0.05 * lock_speed))
     launch_speed = eng.idle_speed + launching * throttle * (lau.launch_speed - eng.idle_speed)
     slip_width = 0.05 * eng.idle_speed
@@ -116,12 +116,16 @@ def _reference(model, x, u, d, ratio, shift):
                        / (1.0 - mu * transfer), 0.0)
     width = 0.01 * mu * body.mass * GRAVITY
     braking = brake * p.brakes.max_force
-    brake_force = (braking - width * _softplus((braking - mu * normal) / width)) * fade
+    held = braking - width * _softplus((braking - mu * normal) / width)
+    brake_force = held * fade
+    excess = tyres.driven_load_fraction * (braking - held) * fade  # the driven clamp beyond the tyres
+    absorbed_width = 0.01 * excess + 1e-9 * width  # it acts against the drive on the same wheels
+    absorbed = np.maximum(excess - absorbed_width * _softplus((excess - np.maximum(drive, 0.0)) / absorbed_width), 0.0)
     resistance = aero + rolling + grade_force + brake_force
     grip_mass = mass + tyres.wheel_inertia / r**2 + coupled * dl.engine_inertia * (overall / r) ** 2
-    undriven = 0.0 if tyres.driven_axle == "all" else 0.5 * tyres.wheel_inertia
+    undriven = tyres.undriven_inertia_share * tyres.wheel_inertia
     vehicle_mass = mass + undriven / r**2
-    grip = (drive - resistance) / grip_mass
+    grip = (drive - absorbed - resistance) / grip_mass
     slip = (limit - aero - rolling - grade_force - (1.0 - tyres.driven_load_fraction) * brake_force) / vehicle_mass
     accel_width = width / vehicle_mass
     accel = grip - accel_width * _softplus((grip - slip) / accel_width)
@@ -176,7 +180,7 @@ def test_discrete_gear_model_equals_reference(name, request):
     model = request.getfixturevalue(name)
     x, u, d = _points(model)
     n = x.shape[1]
-    ratios = np.array(model.params.driveline.gear_ratios)
+    ratios = np.array(model.params.driveline.overall_ratios)
     gear = np.random.default_rng(5).integers(1, len(ratios) + 1, n)
     shift = np.where(np.arange(n) % 4 == 0, model.params.shifting.shift_torque_factor, 1.0)
     reference = _reference(model, x, u, d, ratios[gear - 1], shift)

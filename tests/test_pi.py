@@ -13,6 +13,7 @@ from speedmpc.mpc.controllers.pi.controller import ForceMap, PIController, PISet
 from speedmpc.mpc.controllers.pi.tuning import linearise, tune_pi
 from speedmpc.mpc.simulation.closed_loop import run_closed_loop
 from speedmpc.scenarios.case import ComfortLimits, DrivingCase
+from speedmpc.scenarios.cycles import nedc
 
 pytestmark = [
     pytest.mark.filterwarnings("ignore:stability_margins:UserWarning"),
@@ -140,7 +141,7 @@ def test_tuned_loop_frequency_response(request, name, speed):
 def test_linearisation_matches_finite_differences(request, name, speed):
     model = vehicle(request, name)
     op = cruise_point(model, speed)
-    ratio = model.params.driveline.gear_ratios[op.gear - 1]
+    ratio = model.params.driveline.overall_ratios[op.gear - 1]
 
     def rates(z):  # z = (v, load, throttle) -> (dv/dt, dload/dt)
         x = [0.0, z[0], z[1]]
@@ -262,7 +263,7 @@ def test_force_map_command_inverts_the_affine_map(request, name, speed):
 def model_wheel_force(model, speed, gear, throttle, brake):
     """Traction minus brake force from the model, engine load settled at the throttle."""
     names = model.outputs.name_out()
-    ratio = model.params.driveline.gear_ratios[gear - 1]
+    ratio = model.params.driveline.overall_ratios[gear - 1]
     out = dict(zip(names, model.outputs([0.0, speed, throttle], [throttle, brake], [0.0, 0.0, 0.0], ratio, 1.0, gear)))
     return float(out["traction_force"]) - float(out["brake_force"])
 
@@ -293,3 +294,26 @@ def test_force_map_brake_saturates_at_the_tyre_limit(car):
     throttle, brake, achieved = fmap.command(f0 - 16000.0, f0, f1, fmap.brake_range(25.0, gear))
     assert brake == 1.0  # 16 kN is beyond the tyre limit (12.9 kN): the pedal saturates
     assert model_wheel_force(car, 25.0, gear, throttle, brake) == pytest.approx(achieved, rel=0.01)
+
+
+# ---------------------------------------------------------------------------------------------
+# Standstill hold: the first stops of the NEDC, on a 3 % downhill so that the brake must hold
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("grade", [0.0, -math.atan(0.03)])
+def test_pi_holds_the_vehicle_at_rest_at_the_nedc_stops(car, grade):
+    cycle = nedc()
+    reference = Profile(tuple(cycle.time), tuple(cycle.speed))
+    case = DrivingCase(duration=120.0, speed_ref=reference, grade=Profile.constant(grade), comfort=ComfortLimits.car())
+    tuning = tune_pi(car, 50 * KMH, 0.5, 60.0, 0.2)
+    run = run_closed_loop(car, PIController(car, tuning.settings), case)
+    t, v, v_ref = run.series["t"], run.series["v"], run.series["v_ref"]
+    at_rest = v_ref <= 0
+    starts = t[at_rest & ~np.concatenate([[False], at_rest[:-1]])]
+    since = np.array([ti - starts[starts <= ti].max() if r else -1.0 for ti, r in zip(t, at_rest)])
+    held = since > 3.0
+    assert len(starts) >= 3 and np.count_nonzero(held) > 50, "the run must hold several stops"
+    assert np.max(v[held]) <= 0.05
+    # away from the stops the PI still tracks: the error stays small while the reference moves
+    assert np.sqrt(np.mean((v_ref - v)[~at_rest] ** 2)) < 0.3

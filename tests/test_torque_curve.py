@@ -68,8 +68,8 @@ def test_zero_torque_at_and_above_cutoff(name, request):
     assert np.all(model.full_load_torque(np.linspace(cut, 2 * cut, 20)) == 0.0)
     # The CasADi model sees the same: zero full-load torque above the cut-off.
     p = model.params
-    ratio = p.driveline.gear_ratios[0]
-    v_over = 1.05 * cut * p.tyres.radius / (ratio * p.driveline.final_drive)
+    ratio = p.driveline.overall_ratios[0]
+    v_over = 1.05 * cut * p.tyres.radius / ratio
     out = model.outputs([0, v_over, 1.0], [1.0, 0.0], [0, 0, 0], ratio, 1.0, 1)
     assert float(out[2]) <= 0.0  # only closed-throttle drag could remain, none at full load
 

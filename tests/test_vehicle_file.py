@@ -241,10 +241,45 @@ BAD_FILES = [
     ),
     case(
         "truck",
-        changed(("body.rolling_coefficient.thesis_value", DROP)),
+        changed(("body.mass.thesis_value", 7000.0)),
+        "body.mass.thesis_value",
+        "not allowed with basis = 'thesis'",
+        id="thesis-value-on-a-thesis-value",
+    ),
+    case(
+        "truck",
+        changed(("body.rolling_coefficient.thesis_value", "high")),
         "body.rolling_coefficient.thesis_value",
-        "thesis value",
-        id="physical-without-thesis-value",
+        "a finite number",
+        id="thesis-value-of-the-wrong-kind",
+    ),
+    case(
+        "car",
+        changed(("driveline.final_drive.value", [2.77, 3.1])),
+        "driveline.final_drive",
+        "one per gear (8 numbers",
+        id="final-drives-not-one-per-gear",
+    ),
+    case(
+        "car",
+        changed(("driveline.final_drive.value", [2.77] * 7 + [40.0])),
+        "driveline.final_drive",
+        "must lie in [0.5, 20]",
+        id="final-drive-out-of-range",
+    ),
+    case(
+        "car",
+        changed(("tyres.undriven_inertia_fraction", {"value": 0.5, "unit": "-", "basis": "assumed", "source": "x"})),
+        "tyres.undriven_inertia_fraction",
+        "must be 0 when driven_axle = 'all'",
+        id="undriven-inertia-with-awd",
+    ),
+    case(
+        "truck",
+        changed(("tyres.undriven_inertia_fraction.value", 1.5)),
+        "tyres.undriven_inertia_fraction",
+        "[0, 1]",
+        id="undriven-inertia-fraction-above-one",
     ),
     # cross-field consistency
     case(
@@ -455,3 +490,69 @@ def test_tyre_radius_is_the_static_loaded_radius_of_the_tyre_size(name, width_mm
     slr = 0.96 * (aspect * width_mm / 100 + rim_inch * 25.4 / 2) / 1000
     assert slr == pytest.approx(radius_m, abs=1e-5)
     assert load_vehicle(name).tyres.radius == pytest.approx(slr, abs=1e-5)
+
+
+# ---------------------------------------------------------------- a user's minimal vehicle file
+
+
+def _minimal_user_file(tmp_path, base="truck", **edits):
+    """A bundled file with only the keys a user needs, every `basis` of its own (no thesis value)."""
+    doc = _raw(base)
+    doc.pop("calibration", None)
+    for table in doc.values():
+        if isinstance(table, dict):
+            for entry in table.values():
+                entry.pop("thesis_value", None)
+                entry.pop("range", None)
+                if entry.get("basis") in ("thesis", "calibrated"):
+                    entry["basis"] = "physical"
+    del doc["engine"]["reconstructed_from_speed"]
+    doc["tyres"].pop("undriven_inertia_fraction", None)
+    for dotted, value in edits.items():
+        section, key = dotted.split("__")
+        doc[section][key] = value
+    path = tmp_path / "user.toml"
+    path.write_text(emit(doc), encoding="utf-8")
+    return path
+
+
+def test_physical_basis_needs_no_thesis_value_and_optional_fields_default(tmp_path):
+    p = load_vehicle(_minimal_user_file(tmp_path))
+    assert p.provenance["body.rolling_coefficient"].basis == "physical"
+    assert p.provenance["body.rolling_coefficient"].thesis_value is None
+    assert all(v.basis != "thesis" for v in p.provenance.values())
+    assert p.engine.reconstructed_from_speed is None
+    assert "engine.reconstructed_from_speed" not in p.provenance
+    # without the field a one-driven-axle vehicle has half its wheel inertia undriven
+    assert p.tyres.undriven_inertia_fraction is None
+    assert p.tyres.undriven_inertia_share == 0.5
+
+
+def test_every_basis_is_accepted_without_further_keys_except_calibrated(tmp_path):
+    for basis in ("datasheet", "physical", "assumed", "reconstructed", "derived", "thesis"):
+        entry = {"value": 7485.0, "unit": "kg", "basis": basis, "source": "x"}
+        assert load_vehicle(_minimal_user_file(tmp_path, body__mass=entry)).body.mass == 7485.0
+    entry = {"value": 7485.0, "unit": "kg", "basis": "calibrated", "source": "x"}
+    with pytest.raises(VehicleFileError, match="documented physical range"):
+        load_vehicle(_minimal_user_file(tmp_path, body__mass=entry))
+
+
+def test_physical_value_may_record_the_thesis_value_it_replaces(tmp_path):
+    entry = {"value": 0.0065, "unit": "-", "basis": "physical", "source": "x", "thesis_value": 0.06}
+    p = load_vehicle(_minimal_user_file(tmp_path, body__rolling_coefficient=entry))
+    assert p.provenance["body.rolling_coefficient"].thesis_value == 0.06
+
+
+DUAL_FINAL_DRIVES = [2.77] * 6 + [2.5, 2.5]
+"""Two final drives: gears 7 and 8 on a second output shaft with a taller final drive."""
+
+
+def test_final_drive_per_gear_is_loaded_and_multiplied_per_gear(tmp_path):
+    entry = {"value": DUAL_FINAL_DRIVES, "unit": "-", "basis": "datasheet", "source": "x"}
+    p = load_vehicle(_minimal_user_file(tmp_path, "car", driveline__final_drive=entry))
+    ratios, drives = p.driveline.gear_ratios, DUAL_FINAL_DRIVES
+    assert p.driveline.final_drives == tuple(drives)
+    assert p.driveline.overall_ratios == pytest.approx([g * f for g, f in zip(ratios, drives)], rel=1e-15)
+    single = load_vehicle("car").driveline
+    assert single.final_drives == (2.77,) * 8
+    assert single.overall_ratios == tuple(g * 2.77 for g in single.gear_ratios)

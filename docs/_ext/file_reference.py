@@ -216,7 +216,8 @@ def vehicle_page() -> str:
         lines += [f"## `[{section}]`", "", SECTION_MEANINGS[section], ""]
         rows = []
         for key, spec in fields.items():
-            kind = {"numbers": "list of numbers"}.get(spec.kind, spec.kind)
+            names = {"numbers": "list of numbers", "number_or_numbers": "number or list of numbers"}
+            kind = names.get(spec.kind, spec.kind)
             allowed = f"{kind}, {spec.allowed_text}" if spec.allowed_text else kind
             rows.append([f"`{section}.{key}`", spec.meaning, spec.unit, allowed, spec.default_text])
         lines += _table(rows)

@@ -274,7 +274,6 @@ def _config(
         "LAUNCH_THROTTLE": LAUNCH_THROTTLE,
         "N_GEARS": params.n_gears,
         "START_GEAR": params.launch.start_gear,
-        "FINAL_DRIVE": params.driveline.final_drive,
         "TYRE_RADIUS": params.tyres.radius,
         "UPSHIFT_SPEED_0": shifting.upshift_speed[0],
         "UPSHIFT_SPEED_1": shifting.upshift_speed[1],
@@ -311,8 +310,8 @@ def _config(
         "/* bounds of the decision variables and of the constraints (initial state and shooting gaps) */",
         "extern const double speedmpc_lbw[SPEEDMPC_N_W], speedmpc_ubw[SPEEDMPC_N_W];",
         "extern const double speedmpc_lbg[SPEEDMPC_N_G], speedmpc_ubg[SPEEDMPC_N_G];",
-        "/* gearbox ratios, first gear first */",
-        "extern const double speedmpc_gear_ratios[SPEEDMPC_N_GEARS];",
+        "/* overall ratios (gear ratio times that gear's final drive), first gear first */",
+        "extern const double speedmpc_overall_ratios[SPEEDMPC_N_GEARS];",
         "",
         "#endif",
         "",
@@ -322,7 +321,7 @@ def _config(
     source += _c_array("speedmpc_ubw", ocp.bounds["ubx"])
     source += _c_array("speedmpc_lbg", ocp.bounds["lbg"])
     source += _c_array("speedmpc_ubg", ocp.bounds["ubg"])
-    source += _c_array("speedmpc_gear_ratios", params.driveline.gear_ratios)
+    source += _c_array("speedmpc_overall_ratios", params.driveline.overall_ratios)
     return "\n".join(lines), source
 
 

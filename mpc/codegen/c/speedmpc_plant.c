@@ -15,7 +15,7 @@ void speedmpc_plant_init(speedmpc_plant *plant, const double x[3], int gear, dou
 unsigned long speedmpc_plant_size(void) { return (unsigned long)sizeof(speedmpc_plant); }
 
 double speedmpc_gearbox_ratio(const speedmpc_gearbox *gearbox) {
-    return speedmpc_gear_ratios[gearbox->gear - 1];
+    return speedmpc_overall_ratios[gearbox->gear - 1];
 }
 
 double speedmpc_gearbox_shift_factor(const speedmpc_gearbox *gearbox) {
@@ -23,7 +23,7 @@ double speedmpc_gearbox_shift_factor(const speedmpc_gearbox *gearbox) {
 }
 
 static double input_speed(double speed, int gear) {
-    return speed * speedmpc_gear_ratios[gear - 1] * SPEEDMPC_FINAL_DRIVE / SPEEDMPC_TYRE_RADIUS;
+    return speed * speedmpc_overall_ratios[gear - 1] / SPEEDMPC_TYRE_RADIUS;
 }
 
 static double downshift_speed(double throttle) {

@@ -37,7 +37,9 @@ typedef struct {
 /* Set the state, the engaged gear (never shifted before) and the payload. */
 void speedmpc_plant_init(speedmpc_plant *plant, const double x[3], int gear, double payload);
 
-/* Ratio of the engaged gear and share of torque transmitted now (reduced during a shift). */
+/* Overall ratio of the engaged gear (gearbox ratio times that gear's final drive, from
+ * speedmpc_overall_ratios of speedmpc_config.h; the vehicle ODE's overall_ratio input) and share of
+ * torque transmitted now (reduced during a shift). */
 double speedmpc_gearbox_ratio(const speedmpc_gearbox *gearbox);
 double speedmpc_gearbox_shift_factor(const speedmpc_gearbox *gearbox);
 

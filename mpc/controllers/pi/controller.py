@@ -8,6 +8,13 @@ gear; ``gain_schedule`` additionally scales the gains by the effective mass of t
 gear (engine inertia seen through the gearbox). Anti-windup is back-calculation (the
 integrator is driven by the difference between the saturated and the requested force with
 tracking time ``Tt``) or conditional integration; ``"none"`` is there for comparison.
+
+Standstill hold: while the reference is at rest now and at the next sample and the vehicle
+is slower than :data:`HOLD_SPEED`, the controller closes the throttle, brakes with the force
+that stops it at :data:`HOLD_DECEL` and holds it against a downhill grade, and the
+integrator is held (it cannot wind up at rest into a creep; the launch resumes from the
+integral of before the stop: resetting it to 0 instead raised the NEDC's RMS speed error
+from 0.0822 to 0.0848 m/s). Anywhere else the PI law is unchanged.
 """
 
 from __future__ import annotations
@@ -24,6 +31,10 @@ from speedmpc.mpc.controllers.base import OK, Command, Controller, Observation
 from speedmpc.scenarios.case import ComfortLimits
 
 ANTI_WINDUP = ("back_calculation", "conditional", "none")
+HOLD_SPEED = 0.5
+"""Speed [m/s] below which a reference at rest engages the standstill hold."""
+HOLD_DECEL = 1.0
+"""Deceleration [m/s²] the standstill hold brakes with on a flat road (more on a downhill)."""
 
 
 @dataclass(frozen=True)
@@ -80,7 +91,7 @@ class ForceMap:
 
     def outputs(self, speed, load, gear, grade=0.0, wind=0.0, payload=0.0) -> dict[str, float]:
         """Model outputs at a settled engine load (throttle = load) in ``gear``."""
-        ratio = self.model.params.driveline.gear_ratios[gear - 1]
+        ratio = self.model.params.driveline.overall_ratios[gear - 1]
         values = self.model.outputs([0.0, speed, load], [load, 0.0], [grade, wind, payload], ratio, 1.0, gear)
         return {n: float(v) for n, v in zip(self._names, values)}
 
@@ -98,7 +109,7 @@ class ForceMap:
         by the brakes' maximum less the share that decelerates the engine and the wheels
         through the driveline; at full pedal the tyre friction may cap it.
         """
-        ratio = self.model.params.driveline.gear_ratios[gear - 1]
+        ratio = self.model.params.driveline.overall_ratios[gear - 1]
         x = np.tile([[0.0], [max(speed, 1.0)], [0.0]], 3)
         d = np.tile([[grade], [0.0], [payload]], 3)
         held = np.ones((1, 3))
@@ -157,11 +168,15 @@ class PIController(Controller):
         if s.feedforward:
             accel_ref = (preview.speed_ref[1] - preview.speed_ref[0]) / s.sample_time
             feedforward = load + m_eff * accel_ref
+        brake_range = self.map.brake_range(v, observation.gear, preview.grade[0], observation.payload)
+        if preview.speed_ref[0] <= 0 and preview.speed_ref[1] <= 0 and v < HOLD_SPEED:
+            hold = m_eff * HOLD_DECEL + max(0.0, -load)  # load < 0: the downhill force to hold
+            brake = min(1.0, hold / max(brake_range[0], 1e-9))
+            return Command(0.0, brake, OK, time.perf_counter() - start)
         requested = feedforward + kp * error + self.integral
         limited = requested
         if s.comfort is not None:
             limited = min(max(requested, load - m_eff * s.comfort.decel), load + m_eff * s.comfort.accel)
-        brake_range = self.map.brake_range(v, observation.gear, preview.grade[0], observation.payload)
         throttle, brake, achieved = self.map.command(limited, f0, f1, brake_range)
         gain = kp / s.ti
         if s.anti_windup == "back_calculation":

@@ -47,7 +47,7 @@ def linearise(model: VehicleModel, op: OperatingPoint) -> control.StateSpace:
     """State-space model from throttle to speed at ``op`` (states ``[v, load]``)."""
     x = ca.SX.sym("x", 3)
     u = ca.SX.sym("u", 2)
-    ratio = model.params.driveline.gear_ratios[op.gear - 1]
+    ratio = model.params.driveline.overall_ratios[op.gear - 1]
     xdot = model.ode(x, u, ca.vertcat(op.grade, op.headwind, op.payload), ratio, 1.0)
     jac = ca.Function("linearisation", [x, u], [ca.jacobian(xdot[1:3], x[1:3]), ca.jacobian(xdot[1:3], u[0])])
     a, b = (np.array(m) for m in jac([0.0, op.speed, op.load], [op.load, 0.0]))
