@@ -6,10 +6,10 @@ import sys
 import time
 from pathlib import Path
 
-from speedmpc.benchmarks.harness import FULL, QUICK, run_all, write_report
-
 
 def _bench(args) -> int:
+    from speedmpc.benchmarks.harness import FULL, QUICK, run_all, write_report  # heavy: only when it runs
+
     config = QUICK if args.quick else FULL
     start = time.perf_counter()
     report = run_all(config, progress=lambda message: print(message, file=sys.stderr, flush=True))

@@ -15,7 +15,7 @@ from speedmpc.mpc.atomic import MANIFEST, atomic_path, save_figure, write_text
 from speedmpc.mpc.cli import main
 from speedmpc.mpc.cli.progress import ProgressBar
 from speedmpc.mpc.reporting.runs import write_compare
-from speedmpc.mpc.simulation.closed_loop import SERIES
+from speedmpc.mpc.simulation.closed_loop import SERIES_COLUMNS
 from speedmpc.mpc.simulation.metrics import METRIC_NAMES
 from speedmpc.mpc.simulation.scenario_run import run_scenario
 from speedmpc.scenarios.scenario import bundled_scenario_names, dumps, load_scenario
@@ -123,7 +123,7 @@ def test_run_controller_series(short_run):
     scenario = load_scenario(path)
     for name in ("mpc", "pi", "lpf"):
         rows = _read_csv(out / f"{name}.csv")
-        assert tuple(rows[0]) == SERIES
+        assert rows[0] == list(SERIES_COLUMNS.values())
         t = [float(row[0]) for row in rows[1:]]
         assert t[0] == 0.0 and t[-1] == pytest.approx(scenario.case.duration, abs=scenario.sample_time)
         assert all(b > a for a, b in zip(t, t[1:]))
@@ -188,8 +188,8 @@ def test_run_open_loop_thesis_scenario(tmp_path, capsys):
     assert {p.name for p in out.iterdir()} == expected
     for file in out.iterdir():
         _assert_complete(file)
-    assert _read_csv(out / f"plant_{labels[0]}.csv")[0] == ["t", "v", "a", "gear"]
-    assert _read_csv(out / f"lpf_{labels[0]}.csv")[0] == ["t", "v", "a"]
+    assert _read_csv(out / f"plant_{labels[0]}.csv")[0] == ["t_s", "v_mps", "a_mps2", "gear"]
+    assert _read_csv(out / f"lpf_{labels[0]}.csv")[0] == ["t_s", "v_mps", "a_mps2"]
     summary = (out / "summary.md").read_text(encoding="utf-8")
     for label in labels:
         assert f"| {label} |" in summary
@@ -398,3 +398,81 @@ def test_save_figure_failing_leaves_the_old_file(tmp_path, monkeypatch):
         save_figure(figure, target)
     assert target.read_bytes() == before
     assert [p.name for p in tmp_path.iterdir()] == ["speed.png"]
+
+
+# --------------------------------------------------------------------------- --duration and --controllers
+
+
+def test_run_duration_overrides_the_scenario(tmp_path, capsys):
+    path = _short_scenario(tmp_path, "car_steps", duration=30.0)
+    out = tmp_path / "o"
+    assert main(["run", str(path), "--controllers", "pi", "--duration", "1.6", "--out", str(out)]) == 0
+    rows = _read_csv(out / "pi.csv")
+    assert float(rows[-1][0]) == pytest.approx(1.6) and len(rows) - 1 == 9  # samples 0, 0.2, ..., 1.6 s
+    assert "1.6 s at a sample time" in (out / "summary.md").read_text(encoding="utf-8")
+
+
+@pytest.mark.parametrize(
+    "duration, allowed",
+    [
+        ("0", "positive number of seconds"),
+        ("-3", "positive number of seconds"),
+        ("nan", "positive number of seconds"),
+        ("inf", "positive number of seconds"),
+        ("ten", "positive number of seconds"),
+        ("1e9", "at most 604800"),
+        ("0.05", "at least one sample time (0.2 s)"),
+    ],
+)
+@pytest.mark.parametrize("command", ["run", "compare"])
+def test_bad_duration_is_one_line(command, duration, allowed, tmp_path, capsys):
+    path = _short_scenario(tmp_path, "car_steps", duration=1.0)
+    out = tmp_path / "o"
+    where = [str(path)] if command == "run" else ["--scenarios", str(path)]
+    assert main([command, *where, f"--duration={duration}", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("speedmpc: error: --duration")
+    assert err.count("\n") == 1 and duration.strip("-") in err and allowed in err and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_compare_duration_applies_to_every_scenario(tmp_path, capsys):
+    paths = [_short_scenario(tmp_path, name, duration=30.0) for name in ("car_steps", "truck_steps")]
+    out = tmp_path / "cmp"
+    command = ["compare", "--scenarios", ",".join(map(str, paths)), "--controllers", "lpf", "--duration", "1"]
+    assert main([*command, "--out", str(out)]) == 0
+    for name in ("short_car_steps", "short_truck_steps"):
+        assert float(_read_csv(out / name / "lpf.csv")[-1][0]) == pytest.approx(1.0)
+
+
+def test_compare_checks_controllers_against_every_scenario_before_running(tmp_path, capsys):
+    first = _short_scenario(tmp_path, "car_steps", duration=1.0)
+    raw = tomllib.loads(first.read_text(encoding="utf-8"))
+    del raw["controllers"]["mpc"]
+    second = tmp_path / "no_mpc.toml"
+    second.write_text(dumps(raw), encoding="utf-8")
+    out = tmp_path / "cmp"
+    assert main(["compare", "--scenarios", f"{first},{second}", "--controllers", "mpc", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--controllers" in err and "no_mpc does not configure 'mpc'" in err
+    assert not out.exists()
+
+
+def test_controllers_of_an_open_loop_scenario_are_refused(tmp_path, capsys):
+    out = tmp_path / "o"
+    assert main(["run", "thesis_car_ranged", "--controllers", "pi", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "open-loop scenario runs no controllers" in err
+    assert not out.exists()
+
+
+def test_controllers_the_scenario_does_not_configure_are_refused(tmp_path, capsys):
+    path = _short_scenario(tmp_path, "car_steps", duration=1.0)
+    raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    del raw["controllers"]["pi"]
+    path.write_text(dumps(raw), encoding="utf-8")
+    out = tmp_path / "o"
+    assert main(["run", str(path), "--controllers", "pi", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "not configured in this scenario" in err
+    assert not out.exists()

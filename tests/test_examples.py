@@ -79,8 +79,8 @@ def test_own_controller_beside_the_mpc(tmp_path):
         assert (out / file).is_file(), file
     assert [r["controller"] for r in read_csv(out / "metrics.csv")] == ["p_ff", "mpc"]
     series = read_csv(out / "p_ff.csv")
-    assert float(series[-1]["t"]) == pytest.approx(20.0)
-    assert max(float(r["v"]) for r in series) > 95 * KMH  # it follows the step to 100 km/h
+    assert float(series[-1]["t_s"]) == pytest.approx(20.0)
+    assert max(float(r["v_mps"]) for r in series) > 95 * KMH  # it follows the step to 100 km/h
 
 
 def test_own_vehicle_is_heavier_and_slower(tmp_path):
@@ -102,10 +102,10 @@ def test_own_drive_cycle_is_driven_by_pi_and_mpc(tmp_path):
     assert (out / "my_cycle.csv").read_text().startswith("time_s,speed_kmh,grade_pct\n")
     assert 'cycle = "my_cycle.csv"' in (out / "my_cycle.toml").read_text()
     for name in ("mpc", "pi"):
-        series = {float(r["t"]): r for r in read_csv(out / f"{name}.csv")}
-        assert float(series[0.0]["v"]) == 0.0
-        assert float(series[25.0]["v_ref"]) == pytest.approx(40 * KMH)  # the cycle's plateau
-        assert float(series[25.0]["v"]) == pytest.approx(40 * KMH, abs=1.0)
+        series = {float(r["t_s"]): r for r in read_csv(out / f"{name}.csv")}
+        assert float(series[0.0]["v_mps"]) == 0.0
+        assert float(series[25.0]["v_ref_mps"]) == pytest.approx(40 * KMH)  # the cycle's plateau
+        assert float(series[25.0]["v_mps"]) == pytest.approx(40 * KMH, abs=1.0)
 
 
 def test_export_c_loop_builds_and_runs_the_c_closed_loop(tmp_path):

@@ -8,7 +8,7 @@ import pytest
 from speedmpc.benchmarks.memory_soak import repeated_nedc
 from speedmpc.mpc.controllers.pi.controller import PIController
 from speedmpc.mpc.controllers.pi.tuning import tune_pi
-from speedmpc.mpc.simulation.closed_loop import SERIES, run_closed_loop
+from speedmpc.mpc.simulation.closed_loop import SERIES, SERIES_COLUMNS, run_closed_loop
 from speedmpc.mpc.simulation.long_drive import run_long_drive
 from speedmpc.scenarios.case import DrivingCase
 
@@ -47,7 +47,7 @@ def test_segments_give_the_samples_and_metrics_of_one_uninterrupted_run(car, pi_
     assert drive.success and len(drive.segments) == 6  # 5 x 17 s + 5 s
     with open(path, encoding="utf-8") as handle:
         rows = list(csv.reader(handle))
-    assert rows[0] == list(SERIES) and len(rows) - 1 == len(whole.t)
+    assert rows[0] == list(SERIES_COLUMNS.values()) and len(rows) - 1 == len(whole.t)
     for name in ("t", "s", "v", "a", "jerk", "throttle", "brake", "gear", "fuel_rate"):
         streamed = np.array([float(r[SERIES.index(name)]) for r in rows[1:]])
         np.testing.assert_allclose(streamed, whole.series[name], rtol=1e-5, atol=1e-9, err_msg=name)

@@ -171,3 +171,18 @@ def test_fallbacks_are_counted():
     fallbacks = np.zeros(len(T), dtype=bool)
     fallbacks[[3, 4, 5, 100, 400, 401, 1000]] = True
     assert metrics(fallbacks=fallbacks)["fallbacks"] == 7
+
+
+def test_deadline_misses_are_counted_apart_from_fallbacks():
+    misses = np.zeros(len(T), dtype=bool)
+    misses[[2, 50, 999]] = True
+    m = metrics(deadline_misses=misses)
+    assert m["deadline_misses"] == 3 and m["fallbacks"] == 0
+
+
+def test_no_deadline_flags_count_no_misses():
+    assert metrics()["deadline_misses"] == 0
+
+
+def test_deadline_misses_sit_next_to_fallbacks():
+    assert METRIC_NAMES.index("deadline_misses") == METRIC_NAMES.index("fallbacks") + 1

@@ -1,9 +1,11 @@
-"""The ``speedmpc`` command line: one module per command, each adding itself with ``add_command``.
+"""The ``speedmpc`` command line: one module per command, its arguments in :mod:`speedmpc.mpc.cli.commands`.
 
-Commands of other installed packages join through the entry-point group
-``speedmpc.commands`` (an ``add_command(subparsers)`` function each; the benchmarks add
-``bench`` this way). Bad input ends with one line ``speedmpc: error: ...`` and exit status 2,
-never a traceback; results are written atomically.
+Building the parser is light (``speedmpc --help`` loads neither CasADi nor SciPy nor
+matplotlib); a command's module is imported when it runs. Commands of other installed
+packages join through the entry-point group ``speedmpc.commands`` (an
+``add_command(subparsers)`` function each; the benchmarks add ``bench`` this way). Bad input
+ends with one line ``speedmpc: error: ...`` and exit status 2, never a traceback; results are
+written atomically.
 """
 
 from __future__ import annotations
@@ -12,16 +14,11 @@ import argparse
 import sys
 from importlib.metadata import entry_points
 
-from speedmpc.mpc.cli import signals
+from speedmpc.models.errors import SpeedmpcError
+from speedmpc.mpc.atomic import shown
+from speedmpc.mpc.cli import commands, signals
+from speedmpc.mpc.cli.progress import finish_line
 
-with signals.starting():  # the package loads CasADi, SciPy and matplotlib: seconds
-    from speedmpc.models.errors import SpeedmpcError
-    from speedmpc.mpc.atomic import shown
-    from speedmpc.mpc.cli import calibrate, export_c, inspect, listing, run, sumo, sweep, validate
-    from speedmpc.mpc.cli.progress import finish_line
-
-COMMANDS = (listing, run, validate, inspect, calibrate, export_c, sumo, sweep)
-"""The command modules of this package, in the order of ``speedmpc --help``."""
 ENTRY_POINT_GROUP = "speedmpc.commands"
 """Entry-point group of commands added by other packages."""
 
@@ -33,8 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Closed-loop vehicle speed-control studies on a CasADi longitudinal model.",
     )
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for module in COMMANDS:
-        module.add_command(subparsers)
+    commands.add_commands(subparsers)
     for entry in sorted(entry_points(group=ENTRY_POINT_GROUP), key=lambda e: e.name):
         entry.load()(subparsers)
     return parser

@@ -9,7 +9,8 @@ from speedmpc.mpc.cli.progress import report
 from speedmpc.mpc.cli.run import names_list
 
 
-def _calibrate(args) -> int:
+def calibrate_command(args) -> int:
+    """Fit the named parameters and print them; return the exit status."""
     names = names_list(args.params, "--params", "shifting.shift_duration,engine.torque_time_constant")
     figures = names_list(args.fit, "--fit", "'0-200 km/h'")
     for option, items in (("--params", names), ("--fit", figures)):
@@ -27,27 +28,3 @@ def _calibrate(args) -> int:
         )
     print(f'{result.evaluations} evaluations; write the values into the vehicle file with basis = "calibrated"')
     return 0
-
-
-def add_command(subparsers) -> None:
-    """Add ``calibrate`` to the ``speedmpc`` sub-commands."""
-    calibrate = subparsers.add_parser(
-        "calibrate",
-        help="fit vehicle parameters to validation rows inside their documented ranges",
-        description="Fit parameters that carry a documented range in the vehicle file to chosen "
-        "validation rows (bounded Powell search) and print the values; other rows stay checks.",
-    )
-    calibrate.add_argument("vehicle", help="bundled vehicle name or path to a vehicle file")
-    calibrate.add_argument(
-        "--class", dest="vehicle_class", choices=("car", "truck"), required=True, help="which validation rows apply"
-    )
-    calibrate.add_argument(
-        "--params",
-        required=True,
-        metavar="LIST",
-        help="comma-separated dotted parameter names, e.g. shifting.shift_duration",
-    )
-    calibrate.add_argument(
-        "--fit", required=True, metavar="LIST", help="comma-separated figures to fit, e.g. '0-200 km/h'"
-    )
-    calibrate.set_defaults(handler=_calibrate)

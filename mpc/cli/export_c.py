@@ -11,7 +11,8 @@ from speedmpc.mpc.codegen.export import export_c
 from speedmpc.scenarios.scenario import load_scenario
 
 
-def _export_c(args) -> int:
+def export_c_command(args) -> int:
+    """Export (and optionally build and run) the C code; return the exit status."""
     scenario = load_scenario(args.scenario)
     out = Path(args.out or f"build/c/{scenario.name}")
     exported = export_c(scenario, out)
@@ -28,18 +29,3 @@ def _export_c(args) -> int:
     print(run_example(out))
     print(f"trajectory written to {out / 'trajectory.csv'}")
     return 0
-
-
-def add_command(subparsers) -> None:
-    """Add ``export-c`` to the ``speedmpc`` sub-commands."""
-    export = subparsers.add_parser(
-        "export-c",
-        help="generate self-contained C code of a scenario's MPC and plant",
-        description="Generate C sources (CasADi code generation; libc and libm only at run time) of the "
-        "scenario's MPC step, its plant and an example closed loop, with a Makefile and a README. The output "
-        "folder must be new, empty or an earlier export (its files are replaced, nothing else is touched).",
-    )
-    export.add_argument("scenario", help="bundled scenario name or path to a scenario file with an sqp or rti MPC")
-    export.add_argument("--out", metavar="DIR", help="output folder (default: build/c/<scenario>)")
-    export.add_argument("--build", action="store_true", help="also build it with make and run the example")
-    export.set_defaults(handler=_export_c)

@@ -1,26 +1,30 @@
-"""``speedmpc list``: the bundled scenarios and vehicles."""
+"""``speedmpc list``: the bundled scenarios and vehicles.
+
+The scenario descriptions are read from the files alone (no vehicle model is built, nor
+CasADi loaded), so the list answers at once.
+"""
 
 from __future__ import annotations
 
+from importlib import resources
+from pathlib import Path
+
+from speedmpc.models.files import bundled_names, read_toml
 from speedmpc.models.vehicle_file import bundled_vehicle_names, load_vehicle
-from speedmpc.scenarios.scenario import bundled_scenario_names, load_scenario
+from speedmpc.scenarios.errors import ScenarioFileError
+
+SCENARIO_FILES = ("speedmpc.scenarios", "files")
+"""Package and folder of the bundled scenario files."""
 
 
-def _list(args) -> int:
+def list_command(args) -> int:
+    """Print the bundled scenarios and vehicles with their descriptions; return the exit status."""
+    package, folder = SCENARIO_FILES
     print("Scenarios:")
-    for name in bundled_scenario_names():
-        print(f"  {name:28s} {load_scenario(name).description}")
+    for name in bundled_names(package, folder):
+        path = Path(str(resources.files(package) / folder / f"{name}.toml"))
+        print(f"  {name:28s} {read_toml(path, ScenarioFileError)['description']}")
     print("Vehicles:")
     for name in bundled_vehicle_names():
         print(f"  {name:28s} {load_vehicle(name).description}")
     return 0
-
-
-def add_command(subparsers) -> None:
-    """Add ``list`` to the ``speedmpc`` sub-commands."""
-    listing = subparsers.add_parser(
-        "list",
-        help="bundled scenarios and vehicles with their descriptions",
-        description="List the bundled scenarios and vehicles.",
-    )
-    listing.set_defaults(handler=_list)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import sys
 import time
 from pathlib import Path
@@ -12,7 +14,8 @@ from speedmpc.mpc.cli import signals
 from speedmpc.mpc.cli.progress import ProgressBar, finish_line
 from speedmpc.mpc.reporting.runs import failures, write_compare, write_run
 from speedmpc.mpc.simulation.scenario_run import run_scenario
-from speedmpc.scenarios.scenario import bundled_scenario_names, load_scenario
+from speedmpc.scenarios.case import MAX_SAMPLES
+from speedmpc.scenarios.scenario import MAX_DURATION, Scenario, bundled_scenario_names, load_scenario
 
 COMPARE_FILES = ("compare.csv", "compare.md", "compare.png")
 """Files ``compare`` writes beside the scenario folders."""
@@ -37,6 +40,47 @@ def _controllers(text: str | None) -> list[str] | None:
     return names
 
 
+def duration_seconds(text: str | None) -> float | None:
+    """The seconds of a ``--duration`` option (``None`` if not given); one line if not a positive finite number.
+
+    At most :data:`~speedmpc.scenarios.scenario.MAX_DURATION` (a week), as in a scenario file.
+    """
+    if text is None:
+        return None
+    try:
+        seconds = float(text)
+    except ValueError:
+        seconds = math.nan
+    if not (math.isfinite(seconds) and 0 < seconds <= MAX_DURATION):
+        raise SpeedmpcError(
+            f"--duration {text!r}: must be a positive number of seconds, at most {MAX_DURATION:g} (a week)"
+        )
+    return seconds
+
+
+def with_duration(scenario: Scenario, seconds: float | None) -> Scenario:
+    """``scenario`` simulating ``seconds`` instead of its own duration (unchanged if ``None``).
+
+    Raises
+    ------
+    SpeedmpcError
+        If the scenario's limits refuse it: shorter than one sample time (closed loop) or one
+        plant step of 0.01 s (open loop), or more samples than a run holds.
+    """
+    if seconds is None:
+        return scenario
+    closed = scenario.kind == "closed_loop"
+    shortest = scenario.sample_time if closed else 0.01
+    longest = min(MAX_DURATION, MAX_SAMPLES * scenario.sample_time)
+    if seconds < shortest - 1e-9 or seconds > longest:
+        what = f"one sample time ({shortest:g} s)" if closed else f"one plant step ({shortest:g} s)"
+        raise SpeedmpcError(
+            f"--duration {seconds:g}: {scenario.name} runs at least {what} and at most {longest:g} s "
+            f"({MAX_SAMPLES:,} samples of {scenario.sample_time:g} s, and a week)"
+        )
+    return dataclasses.replace(scenario, case=dataclasses.replace(scenario.case, duration=seconds))
+
+
 def report_failures(results: dict, scenario: str | None = None) -> int:
     """One line on stderr per closed-loop run that did not finish; return the exit status (1 if any, else 0)."""
     failed = failures(results)
@@ -47,9 +91,11 @@ def report_failures(results: dict, scenario: str | None = None) -> int:
     return 1 if failed else 0
 
 
-def _run(args) -> int:
-    scenario = load_scenario(args.scenario)
+def run_command(args) -> int:
+    """Run one scenario's controllers (or its open-loop runs) and write the outputs; return the exit status."""
+    seconds = duration_seconds(args.duration)
     controllers = _controllers(args.controllers)
+    scenario = with_duration(load_scenario(args.scenario), seconds)
     out = args.out or f"results/runs/{scenario.name}"
     start = time.perf_counter()
     with OutputFolder(out, "run"):
@@ -81,9 +127,23 @@ def _scenarios(text: str | None) -> list:
     return scenarios
 
 
-def _compare(args) -> int:
-    scenarios = _scenarios(args.scenarios)
+def _check_controllers(scenarios: list[Scenario], controllers: list[str] | None) -> None:
+    """Refuse, before anything runs, a ``--controllers`` name some scenario does not configure."""
+    for scenario in scenarios:
+        for name in controllers or ():
+            if name not in scenario.controllers:
+                raise SpeedmpcError(
+                    f"--controllers {','.join(controllers)!r}: {scenario.name} does not configure {name!r} "
+                    f"(it has {list(scenario.controllers)})"
+                )
+
+
+def compare_command(args) -> int:
+    """Run the closed-loop scenarios with their controllers and write the comparison; return the exit status."""
+    seconds = duration_seconds(args.duration)
     controllers = _controllers(args.controllers)
+    scenarios = [with_duration(s, seconds) for s in _scenarios(args.scenarios)]
+    _check_controllers(scenarios, controllers)
     start = time.perf_counter()
     runs = []
     status = 0
@@ -104,31 +164,3 @@ def _compare(args) -> int:
     for scenario, results in runs:
         status = max(status, report_failures(results, scenario.name))
     return status
-
-
-def add_command(subparsers) -> None:
-    """Add ``run`` and ``compare`` to the ``speedmpc`` sub-commands."""
-    run = subparsers.add_parser(
-        "run",
-        help="run one scenario's controllers and write CSV, metrics, summary and figures",
-        description="Run a scenario (bundled name or path to a TOML file): its closed-loop controllers, or its "
-        "open-loop thesis runs, and write the outputs atomically. The output folder must be new, empty or an "
-        "earlier output of 'speedmpc run'. Exit status 1 if a run failed (one line each), 2 for bad input.",
-    )
-    run.add_argument("scenario", help="bundled scenario name (see 'speedmpc list') or path to a scenario file")
-    run.add_argument("--controllers", metavar="LIST", help="comma-separated subset, e.g. mpc,pi (default: all)")
-    run.add_argument("--out", metavar="DIR", help="output folder (default: results/runs/<scenario>)")
-    run.set_defaults(handler=_run)
-    compare = subparsers.add_parser(
-        "compare",
-        help="MPC vs PI vs LPF over the bundled closed-loop scenarios (the headline study)",
-        description="Run every bundled closed-loop scenario (car and truck) with MPC, PI and LPF and write one "
-        "folder per scenario plus a cross-scenario table and figure. The output folder must be new, empty or an "
-        "earlier output of 'speedmpc compare'. Exit status 1 if a run failed (one line each), 2 for bad input.",
-    )
-    compare.add_argument("--out", default="results/compare", metavar="DIR", help="output folder (default: %(default)s)")
-    compare.add_argument(
-        "--scenarios", metavar="LIST", help="comma-separated scenario names (default: all closed-loop)"
-    )
-    compare.add_argument("--controllers", metavar="LIST", help="comma-separated subset (default: all)")
-    compare.set_defaults(handler=_compare)

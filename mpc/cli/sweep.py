@@ -13,6 +13,7 @@ import sys
 import threading
 import time
 
+from speedmpc.mpc.cli.commands import SWEEP_OUT
 from speedmpc.mpc.cli.progress import ProgressBar
 from speedmpc.mpc.controllers.registry import check_controller_tables
 from speedmpc.mpc.reporting.sweep import write_aggregate
@@ -20,7 +21,6 @@ from speedmpc.mpc.sweeps.runner import check_workers, run_sweep
 from speedmpc.mpc.sweeps.store import StoreError, store_lock
 from speedmpc.scenarios.study import load_study
 
-DEFAULT_OUT = "results/sweeps"
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 """Signals that stop a sweep cleanly."""
 
@@ -59,7 +59,8 @@ def _damage_note(summary) -> str:
     return f"; the store had {' and '.join(parts)}, re-run" if parts else ""
 
 
-def _sweep(args) -> int:
+def sweep_command(args) -> int:
+    """Run the study resumably and write its aggregate; return the exit status."""
     try:
         with _stop_signals():
             return _run(args)
@@ -78,7 +79,7 @@ def _run(args) -> int:
     if args.scheduler is None:
         check_workers(workers)
     study = load_study(args.study, check_scenario=check_controller_tables)
-    out = args.out or f"{DEFAULT_OUT}/{study.name}"
+    out = args.out or f"{SWEEP_OUT}/{study.name}"
     start = time.perf_counter()
     with store_lock(out):
         store, summary = run_sweep(study, out, workers=workers, scheduler=args.scheduler, progress=ProgressBar("sweep"))
@@ -95,26 +96,3 @@ def _run(args) -> int:
     )
     print(f"wrote {len(paths)} aggregate files to {out} in {time.perf_counter() - start:.1f} s")
     return 1 if summary.failed else 0
-
-
-def add_command(subparsers) -> None:
-    """Add ``sweep`` to the ``speedmpc`` sub-commands."""
-    sweep = subparsers.add_parser(
-        "sweep",
-        help="run a study (grid / Monte-Carlo over a base scenario) resumably, locally or on Dask",
-        description="Run every run of a study file (its format: the study-file reference in the documentation) "
-        "that is not yet "
-        "finished in the output folder, store each atomically under a hash of its parameters, and write "
-        "aggregate.csv, aggregate.md and summary.png. Running the same command again resumes the sweep "
-        "(damaged runs are run again); one sweep at a time writes to a folder. "
-        "Exit status 1 if a run failed (it runs again next time), 2 for bad input, a locked or unwritable "
-        "folder, 130/143 when stopped by SIGINT/SIGTERM.",
-    )
-    sweep.add_argument("study", help="bundled study name or path to a study file")
-    sweep.add_argument("--out", metavar="DIR", help=f"results folder (default: {DEFAULT_OUT}/<study>)")
-    engine = sweep.add_mutually_exclusive_group()
-    engine.add_argument("--workers", type=int, metavar="N", help="local worker processes (default: 2)")
-    engine.add_argument(
-        "--scheduler", metavar="ADDRESS", help="address of a dask.distributed scheduler, e.g. tcp://host:8786"
-    )
-    sweep.set_defaults(handler=_sweep)

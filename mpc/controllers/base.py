@@ -82,6 +82,8 @@ class Command:
         Solver iterations (0 for controllers without a solver).
     fallback : Fallback
         What was applied instead of the primary law's command, if anything.
+    deadline_missed : bool
+        A predictive controller's step hit its time budget (its computation was cut short).
     """
 
     throttle: float
@@ -90,6 +92,7 @@ class Command:
     solve_time: float = 0.0
     iterations: int = 0
     fallback: Fallback = Fallback.NONE
+    deadline_missed: bool = False
 
 
 class Controller(ABC):

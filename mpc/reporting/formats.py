@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import colorsys
 import csv
 import io
 import math
@@ -9,6 +10,11 @@ import math
 import numpy as np
 
 COLORS = {"mpc": "tab:blue", "pi": "tab:orange", "lpf": "tab:green", "sumo_cc": "tab:red"}
+"""Colour of each known controller in every figure."""
+PALETTE = ("tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan", "tab:gray")
+"""Qualitative colours, in order, of the other controllers (the rest of matplotlib's ``tab10``)."""
+GOLDEN_RATIO = (math.sqrt(5) - 1) / 2
+"""Hue step [turns] between generated colours once :data:`PALETTE` is used up."""
 METRIC_LABELS = {
     "rms_speed_error_mps": "RMS speed error [m/s]",
     "fuel_l_per_100km": "fuel [l/100 km]",
@@ -16,6 +22,31 @@ METRIC_LABELS = {
     "solve_time_median_ms": "median computation per step [ms]",
 }
 """The metrics ``compare.png`` shows, with their axis labels."""
+
+
+def controller_colors(names) -> dict[str, str]:
+    """A colour for every controller name, none twice.
+
+    The known names get :data:`COLORS`; the others, in order, :data:`PALETTE`, then the known
+    colours no name here uses, then colours generated on the colour wheel a golden-ratio turn apart.
+    """
+    names = list(dict.fromkeys(names))
+    colors = {name: COLORS[name] for name in names if name in COLORS}
+    used = set(colors.values())
+    free = [c for c in (*PALETTE, *COLORS.values()) if c not in used]
+    hue = 0.0
+    for name in names:
+        if name in colors:
+            continue
+        while not free:
+            hue = (hue + GOLDEN_RATIO) % 1.0
+            red, green, blue = colorsys.hsv_to_rgb(hue, 0.75, 0.8)
+            generated = f"#{round(red * 255):02x}{round(green * 255):02x}{round(blue * 255):02x}"
+            if generated not in used:
+                free.append(generated)
+        colors[name] = free.pop(0)
+        used.add(colors[name])
+    return colors
 
 
 def csv_table(rows: list[list], header: list[str]) -> str:

@@ -1,14 +1,16 @@
 """Write the outputs of ``speedmpc run`` and ``speedmpc compare`` (all atomically).
 
-A closed-loop run writes ``<controller>.csv`` (the time series of :data:`SERIES`),
-``metrics.csv`` and ``metrics.json`` (one row per controller: ``controller``,
-:data:`METRIC_NAMES` and ``status``, ``finished`` or ``failed``; a run that did not finish
-has no metrics, its cells are empty and its JSON values ``null``), ``summary.md`` and PNG
-figures with the controllers overlaid: ``speed.png`` (with the reference),
-``acceleration.png`` (with the comfort limits), ``throttle_brake.png``, ``gear.png`` and
-``engine_speed.png``. An open-loop (thesis) run writes the plant's and the LPF's
-trajectories and their times to speed. ``compare`` adds ``compare.csv``, ``compare.md`` and
-``compare.png`` across scenarios.
+A closed-loop run writes ``<controller>.csv`` (the time series, columns
+:data:`~speedmpc.mpc.simulation.closed_loop.SERIES_COLUMNS` with their units, all at the
+controller's sample times), ``metrics.csv`` and ``metrics.json`` (one row per controller:
+``controller``, :data:`METRIC_NAMES` and ``status``, ``finished`` or ``failed``; a run that
+did not finish has no metrics, its cells are empty and its JSON values ``null``),
+``summary.md`` and PNG figures with the controllers overlaid: ``speed.png`` (with the
+reference, and the road grade below it when the road has a profile), ``acceleration.png``
+(with the comfort limits), ``throttle_brake.png``, ``gear.png`` and ``engine_speed.png``. An
+open-loop (thesis) run writes the plant's (``t_s``, ``v_mps``, ``a_mps2``, ``gear``) and the
+LPF's (``t_s``, ``v_mps``, ``a_mps2``) trajectories and their times to speed. ``compare``
+adds ``compare.csv``, ``compare.md`` and ``compare.png`` across scenarios.
 """
 
 from __future__ import annotations
@@ -19,21 +21,30 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
 
 from speedmpc.models.constants import KMH
 from speedmpc.mpc.atomic import save_figure, write_text
 from speedmpc.mpc.controllers.base import OK
-from speedmpc.mpc.reporting.formats import COLORS, METRIC_LABELS, cell, csv_table, json_safe, markdown_table
-from speedmpc.mpc.simulation.closed_loop import SERIES, ResultKind, RunResult
+from speedmpc.mpc.reporting.formats import METRIC_LABELS, cell, controller_colors, csv_table, json_safe, markdown_table
+from speedmpc.mpc.simulation.closed_loop import ResultKind, RunResult, file_columns
 from speedmpc.mpc.simulation.metrics import FINISHED, METRIC_NAMES, reported_metrics
 from speedmpc.scenarios.scenario import Scenario
 
+SIGNAL_MARGIN = 0.1
+"""Fraction of a signal's range added above and below it on an axis scaled to the signal."""
+OPEN_LOOP_PLANT_COLUMNS = ["t_s", "v_mps", "a_mps2", "gear"]
+"""Columns of an open-loop run's ``plant_<run>.csv``."""
+OPEN_LOOP_LPF_COLUMNS = ["t_s", "v_mps", "a_mps2"]
+"""Columns of an open-loop run's ``lpf_<run>.csv``."""
+
 
 def series_csv(result: RunResult) -> str:
-    """The time series of one controller as CSV (columns :data:`SERIES`)."""
-    columns = [result.series[name] for name in SERIES]
-    rows = [[cell(col[k]) for col in columns] for k in range(len(columns[0]))]
-    return csv_table(rows, list(SERIES))
+    """The time series of one controller as CSV (:data:`~speedmpc.mpc.simulation.closed_loop.SERIES_COLUMNS`)."""
+    columns = file_columns(result.series)
+    values = list(columns.values())
+    rows = [[cell(col[k]) for col in values] for k in range(len(values[0]))]
+    return csv_table(rows, list(columns))
 
 
 def metrics_rows(results: dict[str, RunResult]) -> list[dict]:
@@ -48,58 +59,100 @@ def failures(results: dict[str, RunResult]) -> dict[str, str]:
     return {name: r.message or r.status for name, r in results.items() if r.status != FINISHED}
 
 
-def _overlay(results, title, ylabel, key, scale=1.0, extra=None, step=False) -> Figure:
-    fig = Figure(figsize=(8.0, 3.2), layout="constrained")
-    ax = fig.subplots()
+def _signal_limits(ax, arrays, floor: float = 1e-3) -> None:
+    """Scale the y axis of ``ax`` to the finite values of ``arrays`` (lines drawn beside them do not count)."""
+    values = np.concatenate([np.asarray(a, dtype=float).ravel() for a in arrays])
+    values = values[np.isfinite(values)]
+    if not len(values):
+        return
+    low, high = float(np.min(values)), float(np.max(values))
+    pad = max(high - low, floor) * SIGNAL_MARGIN
+    ax.set_ylim(low - pad, high + pad)
+
+
+def _overlay(results, colors, title, ylabel, key, scale=1.0, extra=None, step=False, ax=None) -> Figure:
+    fig = None
+    if ax is None:
+        fig = Figure(figsize=(8.0, 3.2), layout="constrained")
+        ax = fig.subplots()
     if extra:
         extra(ax)
     for name, r in results.items():
         y = np.asarray(r.series[key], dtype=float) * scale
         if step:
-            ax.step(r.series["t"], y, where="post", label=name, color=COLORS.get(name))
+            ax.step(r.series["t"], y, where="post", label=name, color=colors[name])
         else:
-            ax.plot(r.series["t"], y, label=name, color=COLORS.get(name), lw=1.2)
+            ax.plot(r.series["t"], y, label=name, color=colors[name], lw=1.2)
     ax.set_title(title)
     ax.set_xlabel("time [s]")
     ax.set_ylabel(ylabel)
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize="small")
+    return fig if fig is not None else ax.figure
+
+
+def has_road_profile(scenario: Scenario) -> bool:
+    """Whether the scenario's road is not flat everywhere (then ``speed.png`` shows the grade)."""
+    return any(g != 0 for g in scenario.case.grade.y)
+
+
+def _speed_figure(scenario: Scenario, results: dict[str, RunResult], colors: dict[str, str]) -> Figure:
+    first = next(iter(results.values()))
+
+    def reference(ax):
+        ax.plot(first.series["t"], first.series["v_ref"] / KMH, color="black", lw=1.0, ls="--", label="reference")
+
+    title = f"{scenario.name}: speed"
+    if not has_road_profile(scenario):
+        return _overlay(results, colors, title, "speed [km/h]", "v", 1 / KMH, reference)
+    fig = Figure(figsize=(8.0, 4.8), layout="constrained")
+    top, bottom = fig.subplots(2, 1, sharex=True, height_ratios=(2.2, 1.0))
+    _overlay(results, colors, title, "speed [km/h]", "v", 1 / KMH, reference, ax=top)
+    top.set_xlabel("")
+    for name, r in results.items():
+        bottom.plot(r.series["t"], 100 * np.tan(r.series["grade"]), color=colors[name], lw=1.0, label=name)
+    bottom.axhline(0.0, color="gray", lw=0.6)
+    bottom.set_ylabel("road grade [%]")
+    bottom.set_xlabel("time [s]")
+    bottom.grid(True, alpha=0.3)
     return fig
 
 
 def run_figures(scenario: Scenario, results: dict[str, RunResult]) -> dict[str, Figure]:
     """The overlaid figures of a closed-loop run, by file name."""
-    first = next(iter(results.values()))
     accel, decel = scenario.case.comfort.accel, scenario.case.comfort.decel
-
-    def reference(ax):
-        ax.plot(first.series["t"], first.series["v_ref"] / KMH, color="black", lw=1.0, ls="--", label="reference")
+    colors = controller_colors(results)
 
     def limits(ax):
-        for value, label in ((accel, "comfort limits"), (-decel, None)):
+        for value, label in ((accel, f"comfort limits ({accel:g}, {-decel:g} m/s²)"), (-decel, None)):
             ax.axhline(value, color="gray", ls=":", lw=1.0, label=label)
 
     name = scenario.name
+    acceleration = _overlay(results, colors, f"{name}: acceleration", "acceleration [m/s²]", "a", extra=limits)
+    _signal_limits(acceleration.axes[0], [r.series["a"] for r in results.values()], floor=0.1)
+    gear = _overlay(results, colors, f"{name}: gear", "gear", "gear", step=True)
+    gear.axes[0].yaxis.set_major_locator(MaxNLocator(integer=True))
     figs = {
-        "speed.png": _overlay(results, f"{name}: speed", "speed [km/h]", "v", 1 / KMH, reference),
-        "acceleration.png": _overlay(results, f"{name}: acceleration", "acceleration [m/s²]", "a", extra=limits),
-        "gear.png": _overlay(results, f"{name}: gear", "gear", "gear", step=True),
+        "speed.png": _speed_figure(scenario, results, colors),
+        "acceleration.png": acceleration,
+        "gear.png": gear,
         "engine_speed.png": _overlay(
-            results, f"{name}: engine speed", "engine speed [rpm]", "engine_speed", 60 / (2 * math.pi)
+            results, colors, f"{name}: engine speed", "engine speed [rpm]", "engine_speed", 60 / (2 * math.pi)
         ),
     }
     fig = Figure(figsize=(8.0, 4.4), layout="constrained")
     top, bottom = fig.subplots(2, 1, sharex=True)
     for controller, r in results.items():
-        top.plot(r.series["t"], r.series["throttle"], label=controller, color=COLORS.get(controller), lw=1.0)
-        bottom.plot(r.series["t"], r.series["brake"], label=controller, color=COLORS.get(controller), lw=1.0)
+        top.plot(r.series["t"], r.series["throttle"], label=controller, color=colors[controller], lw=1.0)
+        bottom.plot(r.series["t"], r.series["brake"], label=controller, color=colors[controller], lw=1.0)
     top.set_title(f"{name}: throttle and brake")
     top.set_ylabel("throttle [-]")
     bottom.set_ylabel("brake [-]")
     bottom.set_xlabel("time [s]")
     for ax in (top, bottom):
         ax.grid(True, alpha=0.3)
-        ax.set_ylim(-0.05, 1.05)
+    top.set_ylim(-0.05, 1.05)
+    _signal_limits(bottom, [[0.0], *(r.series["brake"] for r in results.values())], floor=0.01)
     top.legend(loc="best", fontsize="small")
     figs["throttle_brake.png"] = fig
     return figs
@@ -121,6 +174,7 @@ def summary_markdown(scenario: Scenario, results: dict[str, RunResult]) -> str:
         "solve_time_median_ms",
         "solve_time_p99_ms",
         "fallbacks",
+        "deadline_misses",
         "status",
     ]
     how = {
@@ -184,10 +238,10 @@ def _write_open_loop(out: Path, scenario: Scenario, results: dict) -> list[Path]
     for label, (plant, lpf) in results.items():
         target = scenario.open_loop.lpf_desired_speed if label == "full" else float(label.split("-")[1]) * KMH
         rows = [[cell(t), cell(v), cell(a), cell(g)] for t, v, a, g in zip(plant.t, plant.v, plant.a, plant.gear)]
-        written.append(write_text(out / f"plant_{label}.csv", csv_table(rows, ["t", "v", "a", "gear"])))
+        written.append(write_text(out / f"plant_{label}.csv", csv_table(rows, OPEN_LOOP_PLANT_COLUMNS)))
         lpf_a = np.append(lpf.a, lpf.a[-1] if len(lpf.a) else 0.0)
         rows = [[cell(t), cell(v), cell(a)] for t, v, a in zip(lpf.t, lpf.v, lpf_a)]
-        written.append(write_text(out / f"lpf_{label}.csv", csv_table(rows, ["t", "v", "a"])))
+        written.append(write_text(out / f"lpf_{label}.csv", csv_table(rows, OPEN_LOOP_LPF_COLUMNS)))
         lines.append(f"| {label} | {cell(plant.time_to_speed(target))} | {cell(lpf.time_to_speed(target))} |")
         line = top.plot(plant.t, plant.v / KMH, label=f"plant {label}")[0]
         top.plot(lpf.t, lpf.v / KMH, ls="--", color=line.get_color(), label=f"LPF {label}")
@@ -227,6 +281,7 @@ def compare_figure(rows: list[dict]) -> Figure:
     """Grouped bars of the headline metrics per scenario and controller."""
     scenarios = list(dict.fromkeys(r["scenario"] for r in rows))
     controllers = list(dict.fromkeys(r["controller"] for r in rows))
+    colors = controller_colors(controllers)
     fig = Figure(figsize=(10.0, 2.6 * len(METRIC_LABELS)), layout="constrained")
     axes = fig.subplots(len(METRIC_LABELS), 1, sharex=True)
     width = 0.8 / max(len(controllers), 1)
@@ -242,7 +297,7 @@ def compare_figure(rows: list[dict]) -> Figure:
                 values,
                 width,
                 label=controller,
-                color=COLORS.get(controller),
+                color=colors[controller],
             )
         ax.set_ylabel(label)
         ax.grid(True, axis="y", alpha=0.3)
@@ -270,6 +325,7 @@ def write_compare(out_dir: str | Path, runs: list[tuple[Scenario, dict[str, RunR
         "solve_time_median_ms",
         "solve_time_p99_ms",
         "fallbacks",
+        "deadline_misses",
         "not_ok_samples",
         "status",
     ]

@@ -26,23 +26,43 @@ PLANT_DT = 0.01
 """Default integration step of the plant in closed loop [s]."""
 
 
-SERIES = (
-    "t",
-    "s",
-    "v",
-    "v_ref",
-    "a",
-    "jerk",
-    "throttle",
-    "brake",
-    "gear",
-    "engine_speed",
-    "engine_torque",
-    "fuel_rate",
-    "solve_time",
-    "solver_status",
-)
-"""Time-series columns of a closed-loop result, in CSV order."""
+SERIES_COLUMNS = {
+    "t": "t_s",
+    "s": "s_m",
+    "v": "v_mps",
+    "v_ref": "v_ref_mps",
+    "a": "a_mps2",
+    "jerk": "jerk_mps3",
+    "throttle": "throttle",
+    "brake": "brake",
+    "gear": "gear",
+    "grade": "grade_pct",
+    "engine_speed": "engine_speed_radps",
+    "engine_torque": "engine_torque_nm",
+    "fuel_rate": "fuel_rate_kgps",
+    "solve_time": "solve_time_s",
+    "solver_status": "solver_status",
+    "fallback": "fallback",
+    "deadline_miss": "deadline_miss",
+}
+"""Column of each written series in a result's CSV file, in order; the suffix is the unit.
+
+Every column is at the same samples (the controller's sample times ``t_s``). Values are SI
+as in :attr:`RunResult.series`, except the grade: ``grade`` is the road angle [rad] inside,
+``grade_pct`` is ``100 tan(grade)`` (percent, as in scenario files). ``throttle`` and
+``brake`` are in [0, 1], ``gear`` is the engaged gear, ``fallback`` and ``deadline_miss``
+are 0/1 flags."""
+SERIES = tuple(SERIES_COLUMNS)
+"""Keys of :attr:`RunResult.series` written to a result's CSV file, in column order."""
+
+
+def file_columns(series: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The CSV columns (:data:`SERIES_COLUMNS`, in order) of a result's series: the grade in percent, flags 0/1."""
+    columns = {SERIES_COLUMNS[key]: series[key] for key in SERIES}
+    columns["grade_pct"] = 100.0 * np.tan(np.asarray(series["grade"], dtype=float))
+    for flag in ("fallback", "deadline_miss"):
+        columns[flag] = np.asarray(series[flag], dtype=bool).astype(int)
+    return columns
 
 
 @dataclass
@@ -83,9 +103,10 @@ class RunResult:
     """Time series of one run at the controller samples (a closed loop or a costed trajectory), its metrics and status.
 
     ``kind`` says whether a controller drove the plant or a trajectory was costed on it.
-    ``series`` holds :data:`SERIES` (``solver_status`` as strings) plus ``wheel_power``
-    and ``fallback``; ``metrics`` holds :data:`speedmpc.mpc.simulation.metrics.METRIC_NAMES`. ``final`` is the
-    state at the sample after the last one recorded, from which a later segment continues
+    ``series`` holds :data:`SERIES` (``solver_status`` as strings, ``fallback`` and
+    ``deadline_miss`` as booleans, ``grade`` in rad) plus ``wheel_power``; ``metrics`` holds
+    :data:`speedmpc.mpc.simulation.metrics.METRIC_NAMES`. ``final`` is the state at the
+    sample after the last one recorded, from which a later segment continues
     (only for a segment run with ``final_sample=False`` that did not fail, else ``None``).
     """
 
@@ -222,6 +243,7 @@ class ClosedLoop:
             ("shift", gearbox.shift_factor),
             ("solve_time", command.solve_time),
             ("fallback", bool(command.fallback)),
+            ("deadline_miss", bool(command.deadline_missed)),
             ("grade", case.grade(x[0])),
             ("wind", case.wind(t)),
         ):
@@ -305,6 +327,8 @@ class ClosedLoop:
             "solver_status": np.array(statuses, dtype=object),
             "wheel_power": outputs["wheel_power"],
             "fallback": rows["fallback"].astype(bool),
+            "deadline_miss": rows["deadline_miss"].astype(bool),
+            "grade": rows["grade"],
         }
         metrics = result_metrics(series, case, model)
         status = self.status
@@ -327,6 +351,7 @@ _ROWS = (
     "shift",
     "solve_time",
     "fallback",
+    "deadline_miss",
     "grade",
     "wind",
 )
@@ -348,6 +373,7 @@ def result_metrics(series: dict[str, np.ndarray], case: DrivingCase, model: Vehi
         case.comfort.accel,
         case.comfort.decel,
         model.params.fuel.density,
+        deadline_misses=series["deadline_miss"],
     )
 
 

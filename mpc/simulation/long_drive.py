@@ -25,7 +25,7 @@ from speedmpc.models.checks import is_integer
 from speedmpc.models.dynamics import VehicleModel
 from speedmpc.mpc.atomic import atomic_path
 from speedmpc.mpc.controllers.base import Controller
-from speedmpc.mpc.simulation.closed_loop import SERIES, run_closed_loop
+from speedmpc.mpc.simulation.closed_loop import SERIES_COLUMNS, file_columns, run_closed_loop
 from speedmpc.mpc.simulation.metrics import COMFORT_TOLERANCE
 from speedmpc.scenarios.case import DrivingCase
 
@@ -164,7 +164,7 @@ def peak_rss_mb() -> float:
 
 
 def _write_rows(writer, series: dict[str, np.ndarray], keep_every: int, offset: int) -> None:
-    columns = [series[name] for name in SERIES]
+    columns = list(file_columns(series).values())
     for k in range((-offset) % keep_every, len(columns[0]), keep_every):
         writer.writerow([f"{col[k]:.6g}" if isinstance(col[k], float) else col[k] for col in columns])
 
@@ -189,7 +189,7 @@ def run_long_drive(
     segment_s : float
         Simulated time per segment [s] (a whole number of samples).
     series_path : str or Path, optional
-        CSV file (columns :data:`speedmpc.mpc.simulation.closed_loop.SERIES`) the series is streamed to; written
+        CSV file (columns :data:`speedmpc.mpc.simulation.closed_loop.SERIES_COLUMNS`) the series is streamed to; written
         atomically (it appears complete, when the drive ends).
     keep_every : int
         Write every ``keep_every``-th sample (1: all).
@@ -214,7 +214,7 @@ def run_long_drive(
         with open(tmp, "w", newline="", encoding="utf-8") if tmp is not None else nullcontext() as handle:
             writer = csv.writer(handle, lineterminator="\n") if handle else None
             if writer:
-                writer.writerow(SERIES)
+                writer.writerow(SERIES_COLUMNS.values())
             while True:
                 samples = min(per_segment, total - done)
                 last = done + samples >= total

@@ -28,6 +28,8 @@ name                          definition
 ``solve_time_median_ms``      median controller computation time per sample
 ``solve_time_p99_ms``         99th percentile of the computation time per sample
 ``fallbacks``                 samples at which a fallback command was applied
+``deadline_misses``           samples at which a predictive controller's step hit its
+                              time budget (``Command.deadline_missed``)
 ===========================  ========================================================
 
 A run that did not finish (the plant failed, or the series holds a non-finite speed,
@@ -61,6 +63,7 @@ METRIC_NAMES = (
     "solve_time_median_ms",
     "solve_time_p99_ms",
     "fallbacks",
+    "deadline_misses",
 )
 COMFORT_TOLERANCE = 0.05
 """Acceleration [m/s²] by which a comfort limit may be exceeded before it counts as violated."""
@@ -138,8 +141,13 @@ def compute_metrics(
     comfort_accel: float,
     comfort_decel: float,
     fuel_density: float,
+    deadline_misses=None,
 ) -> dict[str, float]:
-    """All :data:`METRIC_NAMES` of one run from its sampled series (SI units in, see table)."""
+    """All :data:`METRIC_NAMES` of one run from its sampled series (SI units in, see table).
+
+    ``fallbacks`` and ``deadline_misses`` are per-sample flags; no ``deadline_misses`` (a
+    controller without a time budget) counts none.
+    """
     t, v, v_ref, a = (np.asarray(x, dtype=float) for x in (t, v, v_ref, a))
     if len(t) == 0 or not all(np.all(np.isfinite(x)) for x in (t, v, a)):
         return no_metrics()  # the plant's series is broken; a non-finite reference only spoils the tracking metrics
@@ -170,6 +178,7 @@ def compute_metrics(
         "solve_time_median_ms": float(np.median(solve_ms)),
         "solve_time_p99_ms": float(np.percentile(solve_ms, 99)),
         "fallbacks": int(np.count_nonzero(fallbacks)),
+        "deadline_misses": 0 if deadline_misses is None else int(np.count_nonzero(deadline_misses)),
     }
 
 

@@ -109,7 +109,7 @@ def cost_trajectory(
         throttle, brake, achieved = fmap.command(needed, f0, f1, brake_range)
         shortfall = abs(achieved - needed) > INFEASIBLE_TOLERANCE * max(abs(needed), 1.0)
         statuses.append(INFEASIBLE if shortfall else OK)
-        ratio = model.params.driveline.gear_ratios[gear - 1]
+        ratio = model.params.driveline.overall_ratios[gear - 1]
         out = dict(
             zip(
                 names,
@@ -140,6 +140,8 @@ def cost_trajectory(
         "solver_status": np.array(statuses, dtype=object),
         "wheel_power": series["wheel_power"],
         "fallback": np.zeros(n, dtype=bool),
+        "deadline_miss": np.zeros(n, dtype=bool),
+        "grade": np.asarray(case.grade(s), dtype=float),
     }
     metrics = compute_metrics(
         t,
