@@ -8,9 +8,10 @@ finished in the store are skipped, so running a sweep again resumes it.
 
 Local runs use :class:`concurrent.futures.ProcessPoolExecutor` (standard library); a
 ``dask.distributed`` scheduler address uses that cluster (the optional ``dask`` extra).
-Local workers ignore SIGINT (the terminal sends it to them too: the calling process decides)
-and end themselves when the calling process is gone; when a sweep stops early (an interrupt,
-an error) its workers are terminated at once, not waited for.
+Local workers (:mod:`speedmpc.mpc.sweeps.worker`) ignore SIGINT (the terminal sends it to them
+too: the calling process decides) and end within moments of the calling process, however it
+ends and even while they start; when a sweep stops early (an interrupt, an error) its workers
+are terminated at once, not waited for.
 """
 
 from __future__ import annotations
@@ -18,12 +19,14 @@ from __future__ import annotations
 import multiprocessing
 import os
 import signal
-import threading
+import sys
 import time
 import traceback
+import types
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 from speedmpc.models.checks import is_integer
@@ -31,6 +34,7 @@ from speedmpc.models.errors import SpeedmpcError
 from speedmpc.mpc.reporting.runs import series_csv
 from speedmpc.mpc.simulation.metrics import failure_counts
 from speedmpc.mpc.simulation.scenario_run import run_scenario
+from speedmpc.mpc.sweeps import worker
 from speedmpc.mpc.sweeps.store import FINISHED, ResultsStore
 from speedmpc.scenarios.study import RunSpec, Study
 
@@ -93,16 +97,27 @@ def check_workers(workers) -> int:
     return int(workers)
 
 
-def _watch_parent(parent: int) -> None:
-    while os.getppid() == parent:
-        time.sleep(0.2)
-    os._exit(1)  # the calling process is gone: nobody would store this run
+@contextmanager
+def _starting_workers():
+    """While workers are spawned: no stop signal lands half-way, and no worker imports the main script.
 
-
-def _worker_start(parent: int) -> None:
-    """Worker initializer: SIGINT is the calling process's to handle; end when that process is gone."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
+    SIGINT and SIGTERM are blocked (the workers inherit that; :func:`speedmpc.mpc.sweeps.worker.start`
+    unblocks them) and arrive when the block ends. A spawned process first imports the calling
+    process's ``__main__`` script, which for the ``speedmpc`` console script loads the whole
+    command line (seconds, during which nothing could end the worker); the workers need none
+    of it, so the script is hidden from them meanwhile.
+    """
+    blocked = hasattr(signal, "pthread_sigmask")
+    if blocked:
+        signal.pthread_sigmask(signal.SIG_BLOCK, worker.STOP_SIGNALS)
+    script = sys.modules["__main__"]
+    sys.modules["__main__"] = types.ModuleType("__main__")
+    try:
+        yield
+    finally:
+        sys.modules["__main__"] = script
+        if blocked:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, worker.STOP_SIGNALS)
 
 
 def _stop_workers(processes) -> None:
@@ -125,17 +140,11 @@ def _local_outcomes(specs: list[RunSpec], workers: int):
         return
     context = multiprocessing.get_context("spawn")  # no forked copies of CasADi or matplotlib state
     pool = ProcessPoolExecutor(
-        max_workers=min(workers, len(specs)), mp_context=context, initializer=_worker_start, initargs=(os.getpid(),)
+        max_workers=min(workers, len(specs)), mp_context=context, initializer=worker.start, initargs=(os.getpid(),)
     )
-    blocked = hasattr(signal, "pthread_sigmask")
     try:
-        if blocked:  # workers start with SIGINT blocked until their initializer ignores it; none is lost here
-            signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-        try:
-            futures = [pool.submit(execute_run, spec) for spec in specs]
-        finally:
-            if blocked:
-                signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+        with _starting_workers():
+            futures = [pool.submit(worker.call, execute_run, spec) for spec in specs]
         for future in as_completed(futures):
             try:
                 outcome = future.result()
