@@ -30,7 +30,7 @@ def main(argv=None):
         scenario = parse_scenario(raw, scenario.path)
     exported = export_c(scenario, Path(args.out) / scenario.name)
     print(f"exported {len(exported.files)} files to {exported.directory} (horizon {exported.settings.horizon}, "
-          f"at most {exported.iteration_cap} SQP iterations per step)")  # fmt: skip
+          f"at most {exported.settings.max_iter} SQP iterations per step)")  # fmt: skip
     build_export(exported.directory)
     print(run_example(exported.directory))
     lines = (exported.directory / "trajectory.csv").read_text(encoding="utf-8").splitlines()

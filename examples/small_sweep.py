@@ -34,13 +34,13 @@ def main(argv=None):
     """Parse the command line (``argv``, default ``sys.argv``), run the example; return the exit status."""
     parser = argparse.ArgumentParser(description="Run a 4-run study and print its aggregate table.")
     parser.add_argument("--out", default="results/examples/small_sweep", help="study file and results store")
-    parser.add_argument("--quick", action="store_true", help="15 s runs with an MPC horizon of 10")
+    parser.add_argument("--quick", action="store_true", help="15 s runs")
     parser.add_argument("--workers", type=int, default=2, help="local worker processes (default: 2)")
     args = parser.parse_args(argv)
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    duration, horizon = (15.0, 10) if args.quick else (60.0, 20)
+    duration, horizon = (15.0, 20) if args.quick else (60.0, 20)
     path = out / "small_sweep.toml"
     path.write_text(STUDY.format(duration=duration, horizon=horizon), encoding="utf-8")
 

@@ -78,4 +78,4 @@ def test_a_long_outage_falls_back_to_the_pi_and_recovers(car, mpc, clean):
 def test_an_unknown_fault_kind_is_refused(mpc):
     with pytest.raises(ValueError, match="must be one of"):
         SolverFaults(mpc, {0: "gamma_ray"})
-    assert not isinstance(mpc.ocp.solve, SolverFaults)
+    assert not isinstance(mpc.compiled.step, SolverFaults)

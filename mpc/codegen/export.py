@@ -2,21 +2,18 @@
 
 The export is a folder with a static library, an example program and their sources:
 
-* ``speedmpc_generated.c/.h``: CasADi-generated functions. ``speedmpc_sqp_iteration`` is one
-  Gauss-Newton SQP iteration (``sqpmethod`` with ``qrqp``) of the scenario's MPC, built from
-  the MX form of :class:`speedmpc.mpc.controllers.nmpc.controller.SpeedTrackingOCP`; ``speedmpc_kkt`` its KKT residuals;
-  ``speedmpc_interval`` one shooting interval; ``speedmpc_plant_step`` one step of the
-  closed-loop plant (fixed-step RK4 with the scenario's grade and wind); the vehicle model's
-  ``speedmpc_vehicle_ode`` and ``speedmpc_vehicle_outputs``; the full-load torque curve; and
-  the road grade, headwind and speed limit profiles.
-* ``speedmpc_config.c/.h``: sizes, tolerances, bounds, vehicle gear data and the scenario's
-  initial state, written from the same settings the Python controller uses.
-* ``speedmpc.c/.h`` (controller step API), ``speedmpc_plant.c/.h`` (gearbox and plant step),
-  ``main.c`` (closed-loop example), ``Makefile`` and ``README.md``: fixed sources shipped with
-  the package (``mpc/codegen/c``).
-
-The C step runs the same loop as :meth:`speedmpc.mpc.controllers.nmpc.controller.SpeedTrackingOCP.solve` and
-:meth:`speedmpc.mpc.controllers.nmpc.controller.MPCController.step` (without the PI fallback, which is the caller's).
+* the MPC step, the same sources the Python controller compiles
+  (:func:`speedmpc.mpc.controllers.nmpc.step_library.write_step_sources`): ``speedmpc.c/.h``
+  (the step), ``speedmpc_qp.c/.h`` (its QP solver), ``speedmpc_stage.c/.h`` (the generated
+  stage map) and ``speedmpc_problem.c/.h`` (sizes, parameter layout, settings, statuses);
+* ``speedmpc_generated.c/.h``: CasADi-generated functions of the plant: one step of the
+  closed-loop plant (fixed-step RK4 with the scenario's grade and wind), the vehicle model's
+  ``speedmpc_vehicle_ode`` and ``speedmpc_vehicle_outputs``, the full-load torque curve, and the
+  road grade, headwind and speed limit profiles;
+* ``speedmpc_config.c/.h``: the plant's sizes, vehicle gear data and the scenario's initial state;
+* ``speedmpc_plant.c/.h`` (gearbox and plant step), ``main.c`` (closed-loop example),
+  ``replay.c``, ``Makefile`` and ``README.md``: fixed sources shipped with the package
+  (``mpc/codegen/c``).
 """
 
 from __future__ import annotations
@@ -34,14 +31,9 @@ from speedmpc.models.dynamics import VehicleModel, build_vehicle
 from speedmpc.models.gears import UPSHIFT_RESERVE
 from speedmpc.models.simulate import Plant, Profile
 from speedmpc.mpc.atomic import OutputFolder
-from speedmpc.mpc.controllers.nmpc.controller import (
-    LAUNCH_SPEED,
-    LAUNCH_THROTTLE,
-    REFERENCE_SHAPING,
-    RTI_GAP_TOLERANCE,
-    MPCSettings,
-    SpeedTrackingOCP,
-)
+from speedmpc.mpc.controllers.nmpc.controller import MPCSettings, build_problem, step_settings
+from speedmpc.mpc.controllers.nmpc.problem import SpeedTrackingProblem
+from speedmpc.mpc.controllers.nmpc.step_library import c_array, c_number, write_step_sources
 from speedmpc.mpc.controllers.registry import mpc_settings
 from speedmpc.mpc.simulation.closed_loop import PLANT_DT, initial_state
 from speedmpc.scenarios.case import DrivingCase
@@ -49,17 +41,16 @@ from speedmpc.scenarios.errors import ScenarioFileError
 from speedmpc.scenarios.scenario import Scenario
 
 SOURCE_FILES = (
-    "speedmpc.h",
-    "speedmpc.c",
     "speedmpc_plant.h",
     "speedmpc_plant.c",
     "main.c",
     "replay.c",
     "Makefile",
 )
-"""Fixed sources copied into every export."""
+"""Fixed sources of the plant and the programs copied into every export (the step's come with it)."""
 BUILD_PRODUCTS = (
-    *(f"{name}.o" for name in ("speedmpc", "speedmpc_plant", "speedmpc_config", "speedmpc_generated")),
+    *(f"{name}.o" for name in ("speedmpc", "speedmpc_qp", "speedmpc_problem", "speedmpc_stage", "speedmpc_plant",
+                               "speedmpc_config", "speedmpc_generated")),
     "main.o",
     "replay.o",
     "libspeedmpc.a",
@@ -69,8 +60,6 @@ BUILD_PRODUCTS = (
     "trajectory.csv",
 )
 """Files ``make`` and the example create in an export folder (its Makefile's ``clean`` list)."""
-BOUND_TOLERANCE = 1e-6
-"""How far outside its bounds an iterate may lie and still be applied (as the Python controller)."""
 GENERATED_PROLOGUE = (
     "/* CasADi's generated functions share one signature, so some leave parameters unused. */\n"
     '#pragma GCC diagnostic ignored "-Wunused-parameter"\n'
@@ -89,14 +78,11 @@ class ExportedController:
         File names in it.
     settings : MPCSettings
         The controller settings that were exported.
-    iteration_cap : int
-        Most SQP iterations per step.
     """
 
     directory: Path
     files: tuple[str, ...]
     settings: MPCSettings
-    iteration_cap: int
 
 
 def export_c(scenario: Scenario, directory: str | Path) -> ExportedController:
@@ -155,26 +141,27 @@ def export_controller(
     """
     if settings.solver not in ("sqp", "rti"):
         raise ValueError(f"export_controller: solver = {settings.solver!r}: must be 'sqp' or 'rti'")
-    ocp = SpeedTrackingOCP(model, settings, symbolic="MX")
+    problem = build_problem(model, settings)
     plant = Plant(model, PLANT_DT, "rk", case.grade, case.wind)
     directory = Path(directory)
     with OutputFolder(directory, "export-c", option="export folder") as folder, folder.staging() as staging:
-        functions = _functions(model, ocp, plant, case)
+        write_step_sources(problem, step_settings(model, settings), staging)
+        functions = _functions(model, plant, case)
         _generate(functions, staging)
-        config_h, config_c = _config(label, model, ocp, case, functions)
+        config_h, config_c = _config(label, model, settings, case, functions)
         (staging / "speedmpc_config.h").write_text(config_h)
         (staging / "speedmpc_config.c").write_text(config_c)
         sources = resources.files("speedmpc.mpc.codegen") / "c"
         for name in SOURCE_FILES:
             (staging / name).write_text(sources.joinpath(name).read_text())
         readme = string.Template(sources.joinpath("README.md.in").read_text())
-        (staging / "README.md").write_text(readme.substitute(_readme_fields(label, model, ocp, case)))
+        (staging / "README.md").write_text(readme.substitute(_readme_fields(label, model, problem, settings, case)))
         _write_reference(case, staging / "reference.csv")
         files = tuple(sorted(p.name for p in staging.iterdir()))
         folder.claim(BUILD_PRODUCTS)
         for name in files:
             folder.adopt(staging / name, name)
-    return ExportedController(directory, files, settings, ocp.iteration_cap)
+    return ExportedController(directory, files, settings)
 
 
 def _renamed(name: str, function: ca.Function) -> ca.Function:
@@ -188,15 +175,12 @@ def _scalar_function(name: str, profile: Profile | None, argument: str, default:
     return ca.Function(name, [x], [value], [argument], ["value"])
 
 
-def _functions(model: VehicleModel, ocp: SpeedTrackingOCP, plant: Plant, case: DrivingCase) -> dict[str, ca.Function]:
+def _functions(model: VehicleModel, plant: Plant, case: DrivingCase) -> dict[str, ca.Function]:
     x, p = ca.MX.sym("x", 3), ca.MX.sym("p", 6)
     engine_speed = ca.SX.sym("engine_speed")
     cutoff = model.params.engine.cutoff_speed
     full_load = ca.if_else(engine_speed < cutoff, model.torque_curve.symbolic(engine_speed), 0.0)
     return {
-        "sqp_iteration": _renamed("speedmpc_sqp_iteration", ocp.solver),
-        "kkt": _renamed("speedmpc_kkt", ocp.kkt),
-        "interval": _renamed("speedmpc_interval", ocp.interval),
         "plant_step": ca.Function(
             "speedmpc_plant_step", [x, p], [plant.integrator(x0=x, p=p)["xf"]], ["x", "p"], ["xf"]
         ),
@@ -220,17 +204,6 @@ def _generate(functions: dict[str, ca.Function], directory: Path) -> None:
     source.write_text(GENERATED_PROLOGUE + source.read_text())
 
 
-def _c_number(value: float) -> str:
-    if math.isinf(value):
-        return "INFINITY" if value > 0 else "(-INFINITY)"
-    return repr(float(value))
-
-
-def _c_array(name: str, values) -> str:
-    body = ", ".join(_c_number(v) for v in values)
-    return f"const double {name}[{len(values)}] = {{{body}}};\n"
-
-
 def _work_sizes(functions: list[ca.Function]) -> tuple[int, int, int, int]:
     return (
         max(f.sz_arg() for f in functions),
@@ -241,38 +214,17 @@ def _work_sizes(functions: list[ca.Function]) -> tuple[int, int, int, int]:
 
 
 def _config(
-    label: str, model: VehicleModel, ocp: SpeedTrackingOCP, case: DrivingCase, functions: dict
+    label: str, model: VehicleModel, settings: MPCSettings, case: DrivingCase, functions: dict
 ) -> tuple[str, str]:
-    s, params = ocp.settings, model.params
-    c = s.comfort
+    params = model.params
     x0, gear0 = initial_state(model, case)
     sizes = {
-        "": _work_sizes([functions[k] for k in ("sqp_iteration", "kkt", "interval")]),
         "PLANT_": _work_sizes([functions["plant_step"]]),
         "FULL_LOAD_": _work_sizes([functions["full_load_torque"]]),
         "PROFILE_": _work_sizes([functions[k] for k in ("road_grade", "headwind", "speed_limit")]),
     }
     shifting = params.shifting
     defines = {
-        "HORIZON": s.horizon,
-        "SAMPLE_TIME": s.sample_time,
-        "N_W": ocp.n_w,
-        "N_G": len(ocp.bounds["lbg"]),
-        "N_P": ocp.n_p,
-        "ITERATION_CAP": ocp.iteration_cap,
-        "RTI": int(s.solver == "rti"),
-        "TOL_PRIMAL": s.tolerance,
-        "TOL_DUAL": s.dual_tolerance,
-        "BOUND_TOLERANCE": BOUND_TOLERANCE,
-        "RTI_GAP_TOLERANCE": RTI_GAP_TOLERANCE,
-        "GRADE_PREVIEW": int(s.grade_preview),
-        "SPEED_LIMIT": int(s.speed_limit),
-        "SHAPE_REFERENCE": int(s.shape_reference),
-        "SHAPING_ACCEL": REFERENCE_SHAPING * c.accel,
-        "SHAPING_DECEL": REFERENCE_SHAPING * c.decel,
-        "LAUNCH_SPEED": LAUNCH_SPEED,
-        "LAUNCH_THROTTLE": LAUNCH_THROTTLE,
-        "N_GEARS": params.n_gears,
         "START_GEAR": params.launch.start_gear,
         "TYRE_RADIUS": params.tyres.radius,
         "UPSHIFT_SPEED_0": shifting.upshift_speed[0],
@@ -284,7 +236,7 @@ def _config(
         "MIN_TIME_IN_GEAR": shifting.min_time_in_gear,
         "UPSHIFT_RESERVE": UPSHIFT_RESERVE,
         "PLANT_DT": PLANT_DT,
-        "PLANT_SUBSTEPS": round(s.sample_time / PLANT_DT),
+        "PLANT_SUBSTEPS": round(settings.sample_time / PLANT_DT),
         "DURATION": case.duration,
         "PAYLOAD": case.payload,
         "INITIAL_POSITION": x0[0],
@@ -295,21 +247,18 @@ def _config(
     for prefix, (arg, res, iw, w) in sizes.items():
         defines.update({f"{prefix}SZ_ARG": arg, f"{prefix}SZ_RES": res, f"{prefix}SZ_IW": iw, f"{prefix}SZ_W": w})
     lines = [
-        f"/* speedmpc export {label!r}: sizes, settings and vehicle data (generated). */",
+        f"/* speedmpc export {label!r}: the plant's sizes, vehicle and scenario data (generated). */",
         "#ifndef SPEEDMPC_CONFIG_H",
         "#define SPEEDMPC_CONFIG_H",
         "",
-        "#include <math.h>",
+        '#include "speedmpc_problem.h"',
         "",
     ]
     for key, value in defines.items():
-        text = str(value) if isinstance(value, (int, np.integer)) else _c_number(value)
+        text = str(value) if isinstance(value, (int, np.integer)) else c_number(value)
         lines.append(f"#define SPEEDMPC_{key} {text}")
     lines += [
         "",
-        "/* bounds of the decision variables and of the constraints (initial state and shooting gaps) */",
-        "extern const double speedmpc_lbw[SPEEDMPC_N_W], speedmpc_ubw[SPEEDMPC_N_W];",
-        "extern const double speedmpc_lbg[SPEEDMPC_N_G], speedmpc_ubg[SPEEDMPC_N_G];",
         "/* overall ratios (gear ratio times that gear's final drive), first gear first */",
         "extern const double speedmpc_overall_ratios[SPEEDMPC_N_GEARS];",
         "",
@@ -317,25 +266,24 @@ def _config(
         "",
     ]
     source = '/* speedmpc export: data (generated). */\n#include "speedmpc_config.h"\n\n'
-    source += _c_array("speedmpc_lbw", ocp.bounds["lbx"])
-    source += _c_array("speedmpc_ubw", ocp.bounds["ubx"])
-    source += _c_array("speedmpc_lbg", ocp.bounds["lbg"])
-    source += _c_array("speedmpc_ubg", ocp.bounds["ubg"])
-    source += _c_array("speedmpc_overall_ratios", params.driveline.overall_ratios)
+    source += c_array("double", "speedmpc_overall_ratios", params.driveline.overall_ratios)
     return "\n".join(lines), source
 
 
-def _readme_fields(label: str, model: VehicleModel, ocp: SpeedTrackingOCP, case: DrivingCase) -> dict[str, str]:
-    s = ocp.settings
+def _readme_fields(
+    label: str, model: VehicleModel, problem: SpeedTrackingProblem, settings: MPCSettings, case: DrivingCase
+) -> dict[str, str]:
     return {
         "scenario": label,
         "vehicle": model.params.name,
-        "solver": s.solver,
-        "horizon": str(s.horizon),
-        "sample_time": f"{s.sample_time:g}",
-        "iteration_cap": str(ocp.iteration_cap),
-        "qp_max_iter": str(s.qp_max_iter),
-        "line_search": str(s.line_search_iterations),
+        "solver": settings.solver,
+        "horizon": str(settings.horizon),
+        "sample_time": f"{settings.sample_time:g}",
+        "iteration_cap": str(settings.rti_iterations if settings.solver == "rti" else settings.max_iter),
+        "qp_max_iter": str(settings.qp_max_iter),
+        "line_search": str(settings.line_search_iterations),
+        "deadline_ms": f"{1e3 * settings.deadline:g}",
+        "soft_rows": str(problem.n_c),
         "duration": f"{case.duration:g}",
         "reference_column": "s_m" if case.ref_by_position else "t_s",
     }

@@ -186,8 +186,9 @@ def failure_counts(statuses, fallbacks) -> dict[str, int]:
     """Samples whose status was not ``ok``, counted by status, plus ``fallback_applied``.
 
     For the MPC each status is a kind of solver failure (e.g. ``Maximum_Iterations_Exceeded``,
-    ``Infeasible_Problem_Detected``, ``invalid_input`` for non-finite inputs) and every such
-    sample applied a fallback; ``fallback_applied`` counts the samples with a fallback command.
+    ``Deadline_Reached``, ``invalid_input`` for non-finite inputs); such a sample applied a
+    fallback, or the MPC's last iterate of a capped or late solve; ``fallback_applied`` counts
+    the samples with a fallback command.
     """
     statuses = np.asarray(statuses, dtype=object)
     kinds, counts = np.unique(statuses[statuses != OK].astype(str), return_counts=True)

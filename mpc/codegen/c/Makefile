@@ -6,8 +6,8 @@ CFLAGS = -O2 -fno-math-errno -fno-semantic-interposition -Wall -Wextra -fPIC
 AR = ar
 LDLIBS = -lm
 
-OBJECTS = speedmpc.o speedmpc_plant.o speedmpc_config.o speedmpc_generated.o
-HEADERS = speedmpc.h speedmpc_plant.h speedmpc_config.h speedmpc_generated.h
+OBJECTS = speedmpc.o speedmpc_qp.o speedmpc_problem.o speedmpc_stage.o speedmpc_plant.o speedmpc_config.o speedmpc_generated.o
+HEADERS = speedmpc.h speedmpc_qp.h speedmpc_problem.h speedmpc_stage.h speedmpc_plant.h speedmpc_config.h speedmpc_generated.h
 
 .PHONY: all shared run clean
 

@@ -126,10 +126,7 @@ int main(int argc, char **argv) {
         return 1;
     }
     if (read_reference(reference_path)) return 1;
-    if (speedmpc_init(&controller)) {
-        fprintf(stderr, "speedmpc_example: speedmpc_init failed\n");
-        return 1;
-    }
+    speedmpc_init(&controller);
     FILE *out = fopen(output_path, "w");
     if (!out) {
         fprintf(stderr, "speedmpc_example: cannot write %s\n", output_path);
@@ -174,7 +171,6 @@ int main(int argc, char **argv) {
         }
     }
     fclose(out);
-    speedmpc_free(&controller);
     qsort(step_us, (size_t)samples + 1, sizeof(double), compare_doubles);
     printf("samples %d, shifted-plan %d, no-command %d\n", samples + 1, shifted, no_command);
     printf("step time [us]: median %.1f, p99 %.1f, max %.1f\n", step_us[samples / 2],

@@ -7,7 +7,8 @@
  *   speed, load, previous_throttle, previous_brake, payload, gear,
  *   speed_ref[N+1], grade[N], headwind[N], speed_limit[N+1]
  * (N = SPEEDMPC_HORIZON; "inf" allowed in speed_limit). commands.csv gets per step the
- * throttle, brake, status, source, iterations and the step's wall time [us]; the median, p99
+ * throttle, brake, status, source, iterations, deadline flag, the step's wall time [us] and the
+ * feedback phase's time [us] (the whole solve in SQP mode); the median, p99
  * and largest step time go to stdout. Steps run in file order on one workspace (warm starts
  * carry over), as a controller would run them.
  */
@@ -63,11 +64,8 @@ int main(int argc, char **argv) {
         fclose(in);
         return 1;
     }
-    if (speedmpc_init(&ws)) {
-        fprintf(stderr, "speedmpc_replay: speedmpc_init failed\n");
-        return 1;
-    }
-    fprintf(out, "throttle,brake,status,source,iterations,step_time_us\n");
+    speedmpc_init(&ws);
+    fprintf(out, "throttle,brake,status,source,iterations,deadline_missed,step_time_us,feedback_time_us\n");
     if (!fgets(line, sizeof line, in)) line[0] = 0; /* header */
     while (fgets(line, sizeof line, in)) {
         speedmpc_input input;
@@ -94,13 +92,13 @@ int main(int argc, char **argv) {
         speedmpc_step(&ws, &input, &command);
         clock_gettime(CLOCK_MONOTONIC, &stop);
         step_us[steps] = (stop.tv_sec - start.tv_sec) * 1e6 + (stop.tv_nsec - start.tv_nsec) * 1e-3;
-        fprintf(out, "%.17g,%.17g,%d,%d,%d,%.3f\n", command.throttle, command.brake, command.status, command.source,
-                command.iterations, step_us[steps]);
+        fprintf(out, "%.17g,%.17g,%d,%d,%d,%d,%.3f,%.3f\n", command.throttle, command.brake, command.status,
+                command.source, command.iterations, command.deadline_missed, step_us[steps],
+                1e6 * command.feedback_time);
         steps++;
     }
     fclose(in);
     fclose(out);
-    speedmpc_free(&ws);
     if (steps == 0) {
         fprintf(stderr, "speedmpc_replay: %s has no steps\n", argv[1]);
         return 1;

@@ -1,1 +1,1 @@
-"""Nonlinear model-predictive control on the CasADi vehicle model (multiple shooting, IPOPT or SQP/RTI)."""
+"""Nonlinear MPC on the CasADi vehicle model: the problem defined once, the step written once in C."""

@@ -1,0 +1,70 @@
+/*
+ * speedmpc_qp: a dense primal-dual interior-point QP solver (Mehrotra predictor-corrector) for
+ *
+ *   min  1/2 d'H d + g'd + sum_i rho1_i s_i + rho2_i s_i^2
+ *   s.t. c_i + a_i'd <= s_i,  s_i >= 0,  lb <= d <= ub,
+ *
+ * with n variables d and m soft rows. The slacks s are eliminated from every Newton system, so
+ * each iteration factors one n x n matrix H + A' W A + D (Cholesky). Rows are stored densely
+ * (row-major) with, per row, the number of leading columns that may be nonzero.
+ * All memory is the caller's (speedmpc_qp_workspace); no call allocates.
+ */
+#ifndef SPEEDMPC_QP_H
+#define SPEEDMPC_QP_H
+
+#include "speedmpc_problem.h"
+
+#define SPEEDMPC_QP_N SPEEDMPC_HORIZON
+#define SPEEDMPC_QP_M SPEEDMPC_N_C
+
+enum speedmpc_qp_status {
+    SPEEDMPC_QP_SOLVED = 0,
+    SPEEDMPC_QP_ITERATION_CAP = 1,
+    SPEEDMPC_QP_NOT_FINITE = 2,
+    SPEEDMPC_QP_NOT_POSITIVE_DEFINITE = 3,
+    SPEEDMPC_QP_DEADLINE = 4
+};
+
+typedef struct {
+    double H[SPEEDMPC_QP_N * SPEEDMPC_QP_N]; /* symmetric, row-major (both triangles) */
+    double g[SPEEDMPC_QP_N];
+    double A[SPEEDMPC_QP_M * SPEEDMPC_QP_N]; /* row-major */
+    int row_length[SPEEDMPC_QP_M];           /* columns >= row_length[i] of row i are zero */
+    double c[SPEEDMPC_QP_M];
+    const double *rho1, *rho2;               /* per row, >= 0 */
+    double lb[SPEEDMPC_QP_N], ub[SPEEDMPC_QP_N];
+} speedmpc_qp_data;
+
+typedef struct {
+    double d[SPEEDMPC_QP_N], s[SPEEDMPC_QP_M];
+    double lam[SPEEDMPC_QP_M], nu[SPEEDMPC_QP_M], zl[SPEEDMPC_QP_N], zu[SPEEDMPC_QP_N];
+    double t[SPEEDMPC_QP_M], tl[SPEEDMPC_QP_N], tu[SPEEDMPC_QP_N];
+    /* the Newton system of the last iteration: its Cholesky factor and row weights */
+    double L[SPEEDMPC_QP_N * SPEEDMPC_QP_N];
+    double w[SPEEDMPC_QP_M], D[SPEEDMPC_QP_M], w_reduced[SPEEDMPC_QP_M];
+    /* residuals and directions */
+    double r_d[SPEEDMPC_QP_N], r_s[SPEEDMPC_QP_M], r_lam[SPEEDMPC_QP_M], r_nu[SPEEDMPC_QP_M];
+    double r_zl[SPEEDMPC_QP_N], r_zu[SPEEDMPC_QP_N];
+    double dd[SPEEDMPC_QP_N], ds[SPEEDMPC_QP_M], dlam[SPEEDMPC_QP_M], dnu[SPEEDMPC_QP_M];
+    double dzl[SPEEDMPC_QP_N], dzu[SPEEDMPC_QP_N];
+    double dd_aff[SPEEDMPC_QP_N], ds_aff[SPEEDMPC_QP_M], dlam_aff[SPEEDMPC_QP_M], dnu_aff[SPEEDMPC_QP_M];
+    double dzl_aff[SPEEDMPC_QP_N], dzu_aff[SPEEDMPC_QP_N];
+    double rhs[SPEEDMPC_QP_N], Ad[SPEEDMPC_QP_M], scratch[SPEEDMPC_QP_M];
+    int iterations;
+    double objective; /* of the model at the solution, slacks included */
+} speedmpc_qp_workspace;
+
+/* Solve; returns an enum speedmpc_qp_status. Stops at max_iter iterations, or, if
+ * deadline > 0, when speedmpc_qp_clock() passes it (seconds, the clock's own epoch). */
+int speedmpc_qp_solve(speedmpc_qp_workspace *ws, const speedmpc_qp_data *qp, int max_iter, double tolerance,
+                      double deadline);
+
+/* First-order change of the last solution when g changes by dg and c by dc (the tangential
+ * predictor from the last factorization): writes the change of d into dd. */
+void speedmpc_qp_sensitivity(speedmpc_qp_workspace *ws, const speedmpc_qp_data *qp, const double *dg,
+                             const double *dc, double *dd);
+
+/* A monotonic clock [s]. */
+double speedmpc_qp_clock(void);
+
+#endif

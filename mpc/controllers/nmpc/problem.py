@@ -1,0 +1,373 @@
+"""The MPC's optimal control problem, defined once: sizes, parameters, costs, soft constraints.
+
+One MPC step solves, over ``N`` samples of ``Ts``, for the signed efforts ``e_k ∈ [-1, 1]``
+(``k = 0 .. N-1``; the applied throttle is ``max(e, 0)``, the brake ``max(-e, 0)``, so the two
+are never both positive)::
+
+    min  Σ_r r(y)²  +  Σ_i ρ1_i s_i + ρ2_i s_i²
+    s.t. c_i(y) ≤ s_i,  s_i ≥ 0,  -1 ≤ e_k ≤ 1,
+
+where ``y = [v_0 .. v_N, e_0 .. e_{N-1}, p]`` holds the predicted speeds, the efforts and the
+parameters ``p`` (:data:`PARAMETER_BLOCKS`). The speeds come from the rollout of the states
+``x = [v, load]`` from the measured ``x_0`` through :attr:`SpeedTrackingProblem.stage` (``M``
+RK4 steps of the model's smooth-gear prediction, anchored at the engaged gear, shift speeds at
+the previous plan's throttle). Every residual ``r`` and every soft row ``c`` is *linear* in
+``y`` (the nonlinearity is the rollout alone), so they are stored as constant sparse matrices
+that the C step applies to the rollout and its sensitivities:
+
+* residuals: ``√w_speed (v_{k+1} - v_ref,k+1)`` and ``√w_rate (e_k - e_{k-1})`` (``e_{-1}`` the
+  effort applied last);
+* soft rows with the exact L1 weight ``w_slack_l1`` and the quadratic weight ``w_slack``: the
+  comfort acceleration ``(v_{k+1} - v_k)/Ts ≤ a_max`` and deceleration ``≥ -d_max``, the jerk
+  ``|Δa/Ts| ≤ j_max`` within the plan, and, if enabled, the speed limit ``v_{k+1} ≤ v_lim,k+1``;
+* the brake's linear cost ``w_brake · max(-e_k, 0)`` as the soft row ``-e_k ≤ 0`` with L1
+  weight ``w_brake`` (coasting is preferred to braking).
+
+The slacks are exactly ``max(c_i, 0)`` at a solution, so the problem is the unconstrained-in-
+``s`` minimisation of the merit ``φ(e) = Σ r² + Σ ρ1 max(c, 0) + ρ2 max(c, 0)²`` over the box;
+the C step's line search descends it. This module also emits what the C step is compiled
+with (:meth:`SpeedTrackingProblem.c_config`, :meth:`SpeedTrackingProblem.c_data`,
+:meth:`SpeedTrackingProblem.generated_functions`) and the in-Python reference, IPOPT on the
+same problem with explicit slacks (:meth:`SpeedTrackingProblem.reference_solver`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from speedmpc.models.dynamics import VehicleModel
+
+
+@dataclass(frozen=True)
+class Block:
+    """A named part of a vector: its name, its length as a function of N, and what it holds."""
+
+    name: str
+    length: str
+    doc: str
+
+    def size(self, horizon: int) -> int:
+        """The block's length for a horizon ``N``."""
+        return int(eval(self.length, {"N": horizon}))  # noqa: S307 - the lengths are the constants below
+
+
+PARAMETER_BLOCKS = (
+    Block("x0", "2", "state at which the plan starts: speed [m/s], engine load [-]"),
+    Block("effort_prev", "1", "effort applied over the last sample [-]"),
+    Block("payload", "1", "payload [kg]"),
+    Block("gear", "1", "engaged gear"),
+    Block("v_ref", "N + 1", "shaped reference speed at t + k Ts [m/s]"),
+    Block("grade", "N", "grade angle over each interval [rad]"),
+    Block("wind", "N", "headwind over each interval [m/s]"),
+    Block("v_lim", "N + 1", "speed limit at t + k Ts [m/s] (1000: none)"),
+    Block("schedule", "N", "throttle at which the shift speeds of each interval are taken [-]"),
+)
+"""The parameter vector ``p`` of one step, in order."""
+
+EFFORT_SPLIT_WIDTH = 0.02
+"""Width [-] over which the prediction rounds the corner of the effort's split into throttle and brake
+(at zero effort it predicts 0.01 of each; the applied command splits exactly)."""
+JERK_FROM = 1
+"""First interval whose jerk against the one before is a soft row. The first intervals'
+accelerations follow mostly from the measured state (the engine load lags the throttle), so a
+jerk row between them would weigh a prediction error of a few cm/s (amplified by 1/Ts²) that no
+effort can remove."""
+NO_LIMIT = 1e3
+"""Speed limit [m/s] that stands for none in ``p``."""
+
+
+class ParameterLayout:
+    """Offsets of the named blocks of the parameter vector for a horizon: the one definition of it.
+
+    Parameters
+    ----------
+    horizon : int
+        N.
+    """
+
+    def __init__(self, horizon: int):
+        self.horizon = horizon
+        self.offsets: dict[str, int] = {}
+        self.sizes: dict[str, int] = {}
+        offset = 0
+        for block in PARAMETER_BLOCKS:
+            self.offsets[block.name] = offset
+            self.sizes[block.name] = block.size(horizon)
+            offset += self.sizes[block.name]
+        self.size = offset
+
+    def slice(self, name: str) -> slice:
+        """Where block ``name`` lies in ``p``."""
+        return slice(self.offsets[name], self.offsets[name] + self.sizes[name])
+
+    def pack(self, **values) -> np.ndarray:
+        """The parameter vector from one value (or array) per block."""
+        missing = set(self.offsets) ^ set(values)
+        if missing:
+            raise ValueError(f"ParameterLayout.pack: blocks {sorted(missing)} missing or unknown")
+        p = np.empty(self.size)
+        for name, value in values.items():
+            p[self.slice(name)] = np.broadcast_to(np.asarray(value, dtype=float), (self.sizes[name],))
+        return p
+
+    def unpack(self, p: np.ndarray) -> dict[str, np.ndarray]:
+        """The blocks of a parameter vector."""
+        return {name: np.asarray(p[self.slice(name)]) for name in self.offsets}
+
+    def c_defines(self) -> list[str]:
+        """``#define SPEEDMPC_P_<NAME>`` offset and ``_SIZE`` lines for the C step."""
+        lines = [f"#define SPEEDMPC_N_P {self.size}"]
+        for block in PARAMETER_BLOCKS:
+            key = block.name.upper()
+            lines.append(f"#define SPEEDMPC_P_{key} {self.offsets[block.name]}  /* {block.doc} */")
+            lines.append(f"#define SPEEDMPC_P_{key}_SIZE {self.sizes[block.name]}")
+        return lines
+
+
+@dataclass(frozen=True)
+class Status:
+    """One outcome of the C step."""
+
+    name: str
+    doc: str
+
+
+STATUSES = (
+    Status("Solve_Succeeded", "converged: the step's infinity norm below the tolerance"),
+    Status("Iteration_Done", "rti: the real-time iteration's command (prepared plan plus feedback)"),
+    Status("Maximum_Iterations_Exceeded", "sqp: iteration cap reached; the last iterate is applied, flagged"),
+    Status("Deadline_Reached", "the time budget ran out; the last accepted iterate is applied if there is one"),
+    Status("invalid_input", "a non-finite or out-of-range input; nothing was solved"),
+    Status("Non_Finite_Iterate", "the rollout or the QP became NaN or infinite"),
+    Status("QP_Failed", "the QP solver did not converge within its iteration cap"),
+    Status("not_initialised", "speedmpc_init (or speedmpc_prepare before speedmpc_feedback) was not called"),
+)
+"""The C step's statuses, in the order of their codes: the one definition of their names."""
+STATUS_NAMES = tuple(s.name for s in STATUSES)
+APPLIED_STATUSES = ("Solve_Succeeded", "Iteration_Done")
+"""Statuses of a step whose plan is the primary law's command; a plan applied with another status
+(the capped or late iterate) keeps that status, so that the caller counts it."""
+
+
+def c_status_enum() -> str:
+    """The C ``enum speedmpc_status`` and the status-name table, from :data:`STATUSES`."""
+    lines = ["enum speedmpc_status {"]
+    for code, status in enumerate(STATUSES):
+        lines.append(f"    SPEEDMPC_{status.name.upper()} = {code},  /* {status.doc} */")
+    lines.append("};")
+    names = ", ".join(f'"{s.name}"' for s in STATUSES)
+    lines.append(f"#define SPEEDMPC_STATUS_NAMES {{{names}}}")
+    lines.append(f"#define SPEEDMPC_N_STATUSES {len(STATUSES)}")
+    return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class Weights:
+    """The cost weights of :class:`SpeedTrackingProblem` (see the module docstring)."""
+
+    w_speed: float
+    w_rate: float
+    w_brake: float
+    w_slack: float
+    w_slack_l1: float
+
+
+class SpeedTrackingProblem:
+    """The OCP of one MPC step for a vehicle, a horizon and weights (see the module docstring).
+
+    Parameters
+    ----------
+    model : VehicleModel
+    horizon, substeps : int
+        N and the RK4 steps per interval M.
+    sample_time : float
+        Ts [s].
+    weights : Weights
+    accel, decel, jerk : float
+        Comfort limits [m/s², m/s², m/s³].
+    speed_limit : bool
+        Whether the speed-limit rows are part of the problem.
+    """
+
+    def __init__(self, model: VehicleModel, horizon: int, substeps: int, sample_time: float, weights: Weights,
+                 accel: float, decel: float, jerk: float, speed_limit: bool):
+        self.model, self.horizon, self.sample_time, self.weights = model, horizon, sample_time, weights
+        self.layout = ParameterLayout(horizon)
+        n, ts = horizon, sample_time
+        self.stage = _stage_function(model, ts, substeps)
+        self.n_y = (n + 1) + n + self.layout.size
+
+        V, E, P = ca.SX.sym("v", n + 1), ca.SX.sym("e", n), ca.SX.sym("p", self.layout.size)
+        block = {name: P[self.layout.slice(name)] for name in self.layout.offsets}
+        residuals = [math.sqrt(weights.w_speed) * (V[k + 1] - block["v_ref"][k + 1]) for k in range(n)]
+        residuals += [math.sqrt(weights.w_rate) * (E[k] - (block["effort_prev"][0] if k == 0 else E[k - 1]))
+                      for k in range(n)]
+        rows, l1, l2, kinds = [], [], [], []
+
+        def soft(expression, kind, rho1, rho2):
+            rows.append(expression)
+            l1.append(rho1)
+            l2.append(rho2)
+            kinds.append(kind)
+
+        rate = [(V[k + 1] - V[k]) / ts for k in range(n)]  # acceleration over each interval
+        for k in range(n):
+            soft(rate[k] - accel, "accel", weights.w_slack_l1, weights.w_slack)
+            soft(-rate[k] - decel, "decel", weights.w_slack_l1, weights.w_slack)
+        for k in range(JERK_FROM, n):
+            jerk_k = (rate[k] - rate[k - 1]) / ts
+            soft(jerk_k - jerk, "jerk", weights.w_slack_l1, weights.w_slack)
+            soft(-jerk_k - jerk, "jerk", weights.w_slack_l1, weights.w_slack)
+        if speed_limit:
+            for k in range(n):
+                soft(V[k + 1] - block["v_lim"][k + 1], "speed_limit", weights.w_slack_l1, weights.w_slack)
+        for k in range(n):
+            soft(-E[k], "brake", weights.w_brake, 0.0)
+        y = ca.vertcat(V, E, P)
+        self.residual_matrix, self.residual_offset = _linear_map(ca.vertcat(*residuals), y)
+        self.row_matrix, self.row_offset = _linear_map(ca.vertcat(*rows), y)
+        self.rho1, self.rho2 = np.array(l1), np.array(l2)
+        self.row_kinds = tuple(kinds)
+        self.n_r, self.n_c = len(residuals), len(rows)
+        self._symbols = (V, E, P)
+        self.rollout = self._rollout_function()
+
+    # --- evaluations in Python (reference, tests) ---------------------------------------------
+
+    def _rollout_function(self) -> ca.Function:
+        n = self.horizon
+        E, P = ca.SX.sym("e", n), ca.SX.sym("p", self.layout.size)
+        block = {name: P[self.layout.slice(name)] for name in self.layout.offsets}
+        x = block["x0"]
+        speeds = [x[0]]
+        for k in range(n):
+            d = ca.vertcat(block["grade"][k], block["wind"][k], block["payload"][0])
+            x = self.stage(x, E[k], d, ca.vertcat(block["schedule"][k], block["gear"][0]))[0]
+            speeds.append(x[0])
+        return ca.Function("rollout", [E, P], [ca.vertcat(*speeds)], ["e", "p"], ["v"])
+
+    def trajectory_vector(self, efforts, params):
+        """``y = [v, e, p]`` of efforts and parameters (numbers or CasADi expressions)."""
+        return ca.vertcat(self.rollout(efforts, params), efforts, params)
+
+    def residuals(self, efforts, params):
+        """Least-squares residuals ``r(y)``."""
+        return ca.mtimes(self.residual_matrix, self.trajectory_vector(efforts, params)) + self.residual_offset
+
+    def rows(self, efforts, params):
+        """Soft rows ``c(y)`` (satisfied where ``≤ 0``)."""
+        return ca.mtimes(self.row_matrix, self.trajectory_vector(efforts, params)) + self.row_offset
+
+    def merit(self, efforts, params) -> float:
+        """``φ(e)``: the objective with the slacks at their optimum ``max(c, 0)``."""
+        r = np.array(self.residuals(efforts, params)).ravel()
+        c = np.maximum(np.array(self.rows(efforts, params)).ravel(), 0.0)
+        return float(r @ r + self.rho1 @ c + self.rho2 @ (c * c))
+
+    def reference_solver(self, tolerance: float = 1e-10, max_iter: int = 500) -> ca.Function:
+        """IPOPT on the problem with explicit slacks: ``solver(x0=[e; s], p=p, lbx, ubx, lbg, ubg)``.
+
+        Use :meth:`reference_bounds` for the bounds. The Hessian is exact.
+        """
+        n = self.horizon
+        E, S, P = ca.SX.sym("e", n), ca.SX.sym("s", self.n_c), ca.SX.sym("p", self.layout.size)
+        r = self.residuals(E, P)
+        c = self.rows(E, P)
+        f = ca.sumsqr(r) + ca.dot(ca.DM(self.rho1), S) + ca.dot(ca.DM(self.rho2), S * S)
+        nlp = {"x": ca.vertcat(E, S), "p": P, "f": f, "g": c - S}
+        # bound_relax_factor 0: the slacks stay >= 0 exactly, so the objective is the merit
+        opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.tol": tolerance, "ipopt.max_iter": max_iter,
+                "ipopt.sb": "yes", "ipopt.acceptable_iter": 0, "ipopt.bound_relax_factor": 0.0}
+        return ca.nlpsol("mpc_reference", "ipopt", nlp, opts)
+
+    def reference_bounds(self) -> dict[str, np.ndarray]:
+        """Bounds of :meth:`reference_solver`: efforts in [-1, 1], slacks ≥ 0, rows ≤ slacks."""
+        n = self.horizon
+        return {
+            "lbx": np.concatenate([-np.ones(n), np.zeros(self.n_c)]),
+            "ubx": np.concatenate([np.ones(n), np.full(self.n_c, np.inf)]),
+            "lbg": np.full(self.n_c, -np.inf),
+            "ubg": np.zeros(self.n_c),
+        }
+
+    # --- what the C step is compiled with ------------------------------------------------------
+
+    def generated_functions(self) -> list[ca.Function]:
+        """The functions the C step calls: the stage map with its Jacobians, and without them."""
+        inputs = self.stage.sx_in()
+        value = ca.Function("speedmpc_stage_value", inputs, self.stage.call(inputs)[:1], self.stage.name_in(), ["xf"],
+                            {"cse": True})
+        return [_renamed("speedmpc_stage", self.stage), value]
+
+    def c_config(self) -> list[str]:
+        """``#define`` lines of the problem's sizes and layout."""
+        return [
+            f"#define SPEEDMPC_HORIZON {self.horizon}",
+            f"#define SPEEDMPC_N_R {self.n_r}  /* least-squares residuals */",
+            f"#define SPEEDMPC_N_C {self.n_c}  /* soft rows */",
+            f"#define SPEEDMPC_N_Y {self.n_y}  /* y = [v (N+1), e (N), p] */",
+            f"#define SPEEDMPC_NNZ_R {self.residual_matrix.nnz()}",
+            f"#define SPEEDMPC_NNZ_C {self.row_matrix.nnz()}",
+            *self.layout.c_defines(),
+        ]
+
+    def c_data(self) -> dict[str, tuple[str, list]]:
+        """The constant arrays of the C step: the linear maps in compressed rows and the weights."""
+        data = {}
+        for prefix, matrix, offset in (("r", self.residual_matrix, self.residual_offset),
+                                       ("c", self.row_matrix, self.row_offset)):
+            row_start, column, value = _compressed_rows(matrix)
+            data[f"speedmpc_{prefix}_row_start"] = ("int", row_start)
+            data[f"speedmpc_{prefix}_column"] = ("int", column)
+            data[f"speedmpc_{prefix}_value"] = ("double", value)
+            data[f"speedmpc_{prefix}_offset"] = ("double", list(np.asarray(offset).ravel()))
+        data["speedmpc_rho1"] = ("double", list(self.rho1))
+        data["speedmpc_rho2"] = ("double", list(self.rho2))
+        return data
+
+
+def _stage_function(model: VehicleModel, ts: float, substeps: int) -> ca.Function:
+    """``stage(x, e, d, schedule) -> (xf, A, B)``: one interval of M RK4 steps and its Jacobians."""
+    x, e = ca.SX.sym("x", 2), ca.SX.sym("e")
+    d, schedule = ca.SX.sym("d", 3), ca.SX.sym("schedule", 2)
+    # the split max(e, 0), max(-e, 0) with its corner rounded over EFFORT_SPLIT_WIDTH: the
+    # linearisation then sees both pedals near coasting instead of a kink
+    rounded = ca.sqrt(e * e + EFFORT_SPLIT_WIDTH**2)
+    u = ca.vertcat(0.5 * (rounded + e), 0.5 * (rounded - e))
+    f = model.ode_predict(ca.vertcat(0.0, x), u, d, schedule[0], schedule[1])[1:3]
+    h = ts / substeps
+    xk = x
+    for _ in range(substeps):
+        k1 = ca.substitute(f, x, xk)
+        k2 = ca.substitute(f, x, xk + h / 2 * k1)
+        k3 = ca.substitute(f, x, xk + h / 2 * k2)
+        k4 = ca.substitute(f, x, xk + h * k3)
+        xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    jacobians = [ca.densify(ca.jacobian(xk, x)), ca.densify(ca.jacobian(xk, e))]
+    return ca.Function("stage", [x, e, d, schedule], [xk, *jacobians],
+                       ["x", "e", "d", "schedule"], ["xf", "A", "B"], {"cse": True})
+
+
+def _linear_map(expression: ca.SX, y: ca.SX) -> tuple[ca.DM, np.ndarray]:
+    """``(J, b)`` with ``expression = J y + b``; raises if the expression is not affine in ``y``."""
+    jacobian = ca.jacobian(expression, y)
+    if ca.depends_on(jacobian, y):
+        raise ValueError("SpeedTrackingProblem: a residual or soft row is not linear in y")
+    J = ca.DM(ca.evalf(jacobian))
+    b = np.array(ca.evalf(ca.substitute(expression, y, ca.DM.zeros(y.numel())))).ravel()
+    return J, b
+
+
+def _compressed_rows(matrix: ca.DM) -> tuple[list[int], list[int], list[float]]:
+    transposed = matrix.T  # CasADi stores columns: the columns of the transpose are the rows
+    sparsity = transposed.sparsity()
+    return list(sparsity.colind()), list(sparsity.row()), list(np.array(transposed.nonzeros(), dtype=float))
+
+
+def _renamed(name: str, function: ca.Function) -> ca.Function:
+    inputs = function.sx_in()
+    return ca.Function(name, inputs, function.call(inputs), function.name_in(), function.name_out(), {"cse": True})
