@@ -1,25 +1,48 @@
-"""The speed-tracking OCP set up in do-mpc, solved with do-mpc's default IPOPT options.
+"""The MPC's optimal control problem set up in do-mpc, solved with do-mpc's default IPOPT options.
 
-What is identical to :class:`speedmpc.mpc.controllers.nmpc.controller.SpeedTrackingOCP`: the one-step
-map (a ``discrete``
-do-mpc model whose right-hand side is the OCP's own ``interval`` function, RK4 over the
-sample time of the smooth-gear model anchored at the engaged gear), the horizon, the
-parameters of each solve (shaped reference, grade and wind preview, payload, engaged gear
-and shift-schedule throttle, all from ``SpeedTrackingOCP.parameters``), every cost term and
-weight, and the bounds (speed >= 0, throttle and brake in [0, 1]).
+The problem is :class:`speedmpc.mpc.controllers.nmpc.problem.SpeedTrackingProblem` (built by
+:func:`speedmpc.mpc.controllers.nmpc.controller.build_problem`), stated stage-wise as do-mpc
+requires. What is identical: the one-step map (a ``discrete`` do-mpc model whose step is the
+problem's own ``stage`` function), the horizon, the parameter vector of each solve (built by the
+project's C step, :meth:`~speedmpc.mpc.controllers.nmpc.compiled_step.CompiledStep.parameters`,
+on the shift schedule of this variant's previous plan, as the IPOPT reference builds it), every
+cost term and weight, every soft row with its exact L1 (``rho1``) and quadratic (``rho2``)
+weight, and the bounds ``-1 ≤ e ≤ 1``.
 
-What differs is how do-mpc states such a problem: its stage cost sees only the state at the
-start of a stage, so the acceleration of the previous interval and of the one before are
-carried as two extra states (``a1``, ``a2``), and the comfort acceleration and jerk penalties
-are switched on per stage (off where the OCP has no such term) by time-varying parameters;
-the speed error of the last state is do-mpc's terminal cost; the input-rate penalty is
-do-mpc's ``rterm``. The optimum is the same; the NLP has 2 more states per stage. Solver
-options are do-mpc's defaults (IPOPT with MUMPS, tolerance 1e-8, no ``expand``, warm start
-from the previous solution) with only the output silenced (``supress_ipopt_output``).
+The stage-wise statement (do-mpc's costs and constraints see one stage ``(x_k, z_k, u_k)`` at a
+time, and no constraint reaches the last state):
+
+* states ``x = [v, load, a_prev]`` with ``a_prev`` the acceleration over the previous interval;
+  algebraic states ``z = [v_next, load_next]``, the stage map of ``(v, load)`` under the effort
+  (the model's algebraic equation), so that the rows of interval ``k`` are rows of stage ``k``;
+  the dynamics are ``v⁺ = v_next``, ``load⁺ = load_next``, ``a_prev⁺ = (v_next - v) / Ts``;
+* inputs ``u = [e, s_accel, s_decel, s_jerk_up, s_jerk_down, (s_speed_limit), s_brake]``: the
+  effort and one explicit slack per soft row of the stage, bounded below by 0;
+* the soft rows as do-mpc nonlinear constraints ``c - s ≤ 0``: the acceleration
+  ``(v_next - v)/Ts - a_max``, the deceleration ``-(v_next - v)/Ts - d_max``, the jerk
+  ``±jerk_on · ((v_next - v)/Ts - a_prev)/Ts - j_max`` (``jerk_on = 0`` before
+  :data:`~speedmpc.mpc.controllers.nmpc.problem.JERK_FROM`), the speed limit
+  ``v_next - v_lim,k+1`` if enabled, and the brake row ``-e`` (L1 weight ``w_brake``);
+* stage cost ``track_on · w_speed (v - v_ref)² + Σ rho1 s + rho2 s²`` (``track_on = 0`` at stage
+  0, whose speed is no decision), terminal cost ``w_speed (v_N - v_ref,N)²``, and the effort
+  rate as do-mpc's ``rterm`` (``w_rate (e_k - e_{k-1})²`` with ``e_{-1}`` the effort applied last,
+  do-mpc's ``u_prev``);
+* the engine-load states bounded by :data:`LOAD_BOUNDS`, which no rollout meets (the problem has
+  no such bound: single shooting never leaves the physical region);
+* the stage parameters as do-mpc time-varying parameters (:data:`STAGE_PARAMETERS`).
+
+At a solution the slacks are ``max(c, 0)``, so the optimum is the problem's; the NLP has one
+more state, two algebraic states and 5 or 6 slacks per stage. Solver options are do-mpc's
+defaults (IPOPT with MUMPS, tolerance 1e-8, no ``expand``, warm start from the previous
+solution) with only the output silenced (``supress_ipopt_output``). :func:`reference_agreement`
+checks that the converged plans equal the project's IPOPT reference
+(:meth:`~speedmpc.mpc.controllers.nmpc.problem.SpeedTrackingProblem.reference_solver`) on the
+same parameter vectors.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 import warnings
 
@@ -27,9 +50,19 @@ import casadi as ca
 import numpy as np
 
 from speedmpc.benchmarks.step_problem import StepProblem, VariantRun, VariantUnavailable
-from speedmpc.mpc.controllers.nmpc.controller import SpeedTrackingOCP
+from speedmpc.mpc.controllers.nmpc.controller import LAUNCH_EFFORT, LAUNCH_SPEED, build_problem, compiled_step
+from speedmpc.mpc.controllers.nmpc.problem import JERK_FROM, SpeedTrackingProblem
 
 INSTALL_HINT = "do-mpc is not installed: pip install -e '.[bench]'"
+STAGE_PARAMETERS = ("v_ref", "grade", "wind", "payload", "gear", "schedule", "v_lim_next", "jerk_on", "track_on")
+"""do-mpc's time-varying parameters of one stage."""
+LOAD_BOUNDS = (0.0, 1.5)
+"""Bounds of the engine-load states: its physical range [0, 1] loosened (the predicted load's target
+reaches 1.0001 at full effort), so that no rollout meets them and the optimum stays the problem's.
+Without them IPOPT's iterates leave the physical region on the way and a warm-started solve takes
+about ten times the iterations."""
+CHECK_STEPS = 8
+"""Steps of the replay (spread over it) at which the plans are checked against the IPOPT reference."""
 
 
 def do_mpc_available() -> bool:
@@ -51,145 +84,236 @@ def _import_do_mpc():
     return do_mpc
 
 
+def _row_value(problem: SpeedTrackingProblem, kind: str, values: np.ndarray) -> float:
+    """The one value that all of the problem's soft rows of ``kind`` share in ``values``."""
+    chosen = np.asarray(values, dtype=float)[[i for i, k in enumerate(problem.row_kinds) if k == kind]]
+    if chosen.size == 0 or np.ptp(chosen) != 0.0:
+        raise ValueError(f"DoMPCSpeedTracker: the problem's {kind!r} rows do not share one value ({chosen})")
+    return float(chosen[0])
+
+
 class DoMPCSpeedTracker:
-    """The speed-tracking OCP as a do-mpc ``MPC`` (see module docstring).
+    """The MPC's problem as a do-mpc ``MPC`` (see the module docstring).
+
+    The limits and slack weights are read from the problem's soft rows (their offsets, ``rho1``
+    and ``rho2``), the least-squares weights from its ``weights``.
 
     Parameters
     ----------
-    ocp : SpeedTrackingOCP
-        Supplies the one-step map, the weights and the parameter vector of each solve.
+    problem : SpeedTrackingProblem
     """
 
-    def __init__(self, ocp: SpeedTrackingOCP):
+    def __init__(self, problem: SpeedTrackingProblem):
         do_mpc = _import_do_mpc()
-        s = ocp.settings
-        if s.w_fuel != 0.0 or s.speed_limit:
-            raise ValueError("DoMPCSpeedTracker: only the default cost (no fuel term, no speed limit) is transcribed")
-        self.ocp, self.n = ocp, s.horizon
-        ts, c = s.sample_time, s.comfort
+        self.problem, self.n = problem, problem.horizon
+        ts, w = problem.sample_time, problem.weights
+        offset = np.asarray(problem.row_offset, dtype=float).ravel()
+        limit = {kind: -_row_value(problem, kind, offset) for kind in ("accel", "decel", "jerk")}
+        self.kinds = ("accel", "decel", "jerk_up", "jerk_down", "speed_limit", "brake")
+        if "speed_limit" not in problem.row_kinds:
+            self.kinds = tuple(kind for kind in self.kinds if kind != "speed_limit")
+
         model = do_mpc.model.Model("discrete", "SX")
         v, load = model.set_variable("_x", "v"), model.set_variable("_x", "load")
-        a1, a2 = model.set_variable("_x", "a1"), model.set_variable("_x", "a2")
-        throttle, brake = model.set_variable("_u", "throttle"), model.set_variable("_u", "brake")
-        names = ("v_ref", "grade", "wind", "payload", "gear", "schedule", "accel_on", "jerk_on")
-        tvp = {name: model.set_variable("_tvp", name) for name in names}
-        xf, _ = ocp.interval(
-            ca.vertcat(v, load),
-            ca.vertcat(throttle, brake),
-            ca.vertcat(tvp["grade"], tvp["wind"], tvp["payload"]),
-            ca.vertcat(tvp["schedule"], tvp["gear"]),
-        )
-        model.set_rhs("v", xf[0])
-        model.set_rhs("load", xf[1])
-        model.set_rhs("a1", (xf[0] - v) / ts)
-        model.set_rhs("a2", a1)
+        model.set_variable("_x", "a_prev")
+        v_next, load_next = model.set_variable("_z", "v_next"), model.set_variable("_z", "load_next")
+        e = model.set_variable("_u", "e")
+        for kind in self.kinds:
+            model.set_variable("_u", f"s_{kind}")
+        q = {name: model.set_variable("_tvp", name) for name in STAGE_PARAMETERS}
+        xf = problem.stage(ca.vertcat(v, load), e, ca.vertcat(q["grade"], q["wind"], q["payload"]),
+                           ca.vertcat(q["schedule"], q["gear"]))[0]
+        model.set_alg("stage", ca.vertcat(v_next, load_next) - xf)
+        model.set_rhs("v", v_next)
+        model.set_rhs("load", load_next)
+        model.set_rhs("a_prev", (v_next - v) / ts)
         model.setup()
-
-        def excess2(value, limit):
-            return s.w_slack * ca.fmax(value - limit, 0.0) ** 2
-
-        jerk = (a1 - a2) / ts
-        comfort = tvp["accel_on"] * (excess2(a1, c.accel) + excess2(-a1, c.decel)) + tvp["jerk_on"] * (
-            excess2(jerk, c.jerk) + excess2(-jerk, c.jerk)
-        )
-        tracking = s.w_speed * (v - tvp["v_ref"]) ** 2
-        lterm = tracking + comfort + s.w_overlap * (throttle * brake) ** 2 + s.w_brake * brake
-        mterm = tracking + comfort
+        # the rows and costs are stated on the set-up model's variables
+        v, a_prev, v_next = model.x["v"], model.x["a_prev"], model.z["v_next"]
+        e = model.u["e"]
+        slack = {kind: model.u[f"s_{kind}"] for kind in self.kinds}
+        q = {name: model.tvp[name] for name in STAGE_PARAMETERS}
+        acceleration = (v_next - v) / ts
+        jerk = q["jerk_on"] * (acceleration - a_prev) / ts
+        rows = {
+            "accel": acceleration - limit["accel"],
+            "decel": -acceleration - limit["decel"],
+            "jerk_up": jerk - limit["jerk"],
+            "jerk_down": -jerk - limit["jerk"],
+            "speed_limit": v_next - q["v_lim_next"],
+            "brake": -e,
+        }
+        weight_kind = {"jerk_up": "jerk", "jerk_down": "jerk"}
+        slack_cost = 0.0
+        for kind in self.kinds:
+            rho1 = _row_value(problem, weight_kind.get(kind, kind), problem.rho1)
+            rho2 = _row_value(problem, weight_kind.get(kind, kind), problem.rho2)
+            slack_cost += rho1 * slack[kind] + rho2 * slack[kind] ** 2
+        tracking = w.w_speed * (v - q["v_ref"]) ** 2
 
         mpc = do_mpc.controller.MPC(model)
         mpc.settings.n_horizon = self.n
         mpc.settings.t_step = ts
         mpc.settings.supress_ipopt_output()
-        mpc.set_objective(mterm=mterm, lterm=lterm)
-        mpc.set_rterm(throttle=s.w_rate, brake=s.w_rate)
-        mpc.bounds["lower", "_x", "v"] = 0.0
-        for name in ("throttle", "brake"):
-            mpc.bounds["lower", "_u", name] = 0.0
-            mpc.bounds["upper", "_u", name] = 1.0
+        mpc.set_objective(mterm=tracking, lterm=q["track_on"] * tracking + slack_cost)
+        mpc.set_rterm(e=w.w_rate)
+        for bound, value in zip(("lower", "upper"), LOAD_BOUNDS):
+            mpc.bounds[bound, "_x", "load"] = value
+            mpc.bounds[bound, "_z", "load_next"] = value
+        mpc.bounds["lower", "_u", "e"] = -1.0
+        mpc.bounds["upper", "_u", "e"] = 1.0
+        for kind in self.kinds:
+            mpc.bounds["lower", "_u", f"s_{kind}"] = 0.0
+            mpc.set_nl_cons(kind, rows[kind] - slack[kind], ub=0.0)
         self.template = mpc.get_tvp_template()
         mpc.set_tvp_fun(lambda t_now: self.template)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", FutureWarning)  # do-mpc's own checks call numpy on CasADi symbols
             mpc.setup()
-        self.mpc, self.model = mpc, model
-        self.names = names
+        self.mpc = mpc
         self.started = False
-        self.plan = None
 
     def set_parameters(self, params: np.ndarray) -> None:
-        """Fill the time-varying parameters of all ``N + 1`` stages from the OCP's parameter vector."""
+        """Fill the time-varying parameters of all ``N + 1`` stages from the problem's parameter vector."""
         n = self.n
-        payload, gear = params[4], params[5]
-        v_ref = params[6 : 6 + n + 1]
-        grade = np.append(params[6 + n + 1 : 6 + 2 * n + 1], params[6 + 2 * n])
-        wind = np.append(params[6 + 2 * n + 1 : 6 + 3 * n + 1], params[6 + 3 * n])
-        schedule = np.append(params[-n:], params[-1])
+        block = self.problem.layout.unpack(np.asarray(params, dtype=float))
         stage = np.arange(n + 1)
+
+        def per_interval(values):  # intervals 0 .. N-1; stage N has none (its value is unused)
+            return np.append(values, values[-1])
+
         columns = {
-            "v_ref": v_ref,
-            "grade": grade,
-            "wind": wind,
-            "payload": np.full(n + 1, payload),
-            "gear": np.full(n + 1, gear),
-            "schedule": schedule,
-            "accel_on": (stage >= 1).astype(float),  # acceleration of interval k is a1 at stage k+1
-            "jerk_on": (stage >= 2).astype(float),  # jerk within the plan: intervals 1..N-1
+            "v_ref": block["v_ref"],
+            "grade": per_interval(block["grade"]),
+            "wind": per_interval(block["wind"]),
+            "payload": np.full(n + 1, block["payload"][0]),
+            "gear": np.full(n + 1, block["gear"][0]),
+            "schedule": per_interval(block["schedule"]),
+            "v_lim_next": per_interval(block["v_lim"][1:]),
+            "jerk_on": ((stage >= JERK_FROM) & (stage < n)).astype(float),
+            "track_on": (stage >= 1).astype(float),
         }
-        table = np.column_stack([columns[name] for name in self.names])
+        table = np.column_stack([columns[name] for name in STAGE_PARAMETERS])
         self.template.master = ca.DM(table.ravel())
 
-    def step(self, x0: np.ndarray, u_prev: np.ndarray):
-        """One ``make_step`` from state ``[v, load]``; returns ``(u0, success, wall time)``.
+    def step(self, params: np.ndarray) -> tuple[float, bool, str, float]:
+        """One ``make_step`` on a parameter vector; returns ``(e0, success, IPOPT status, wall time)``.
 
-        The first call starts from the state and input held (do-mpc's ``set_initial_guess``);
-        later calls warm-start from do-mpc's previous solution, as do-mpc does by default.
+        The first call starts from the state and the effort held (do-mpc's ``set_initial_guess``);
+        later calls warm-start from do-mpc's previous solution, as do-mpc does by default. Only
+        ``make_step`` is timed.
         """
-        full = np.array([x0[0], x0[1], 0.0, 0.0])
-        self.mpc.u0 = np.asarray(u_prev, dtype=float).reshape(2, 1)
+        block = self.problem.layout.unpack(np.asarray(params, dtype=float))
+        x0 = np.array([block["x0"][0], block["x0"][1], 0.0]).reshape(3, 1)
+        u_prev = np.zeros((len(self.kinds) + 1, 1))
+        u_prev[0] = block["effort_prev"][0]
+        self.set_parameters(params)
+        self.mpc.u0 = u_prev
         if not self.started:
-            self.mpc.x0 = full
+            self.mpc.x0 = x0
+            self.mpc.z0 = x0[:2]
             self.mpc.set_initial_guess()
             self.started = True
         start = time.perf_counter()
-        u0 = self.mpc.make_step(full.reshape(4, 1))
+        u0 = self.mpc.make_step(x0)
         elapsed = time.perf_counter() - start
-        success = bool(self.mpc.solver_stats.get("success", False))
-        return np.asarray(u0, dtype=float).ravel(), success, elapsed
+        stats = self.mpc.solver_stats
+        return float(np.asarray(u0).ravel()[0]), bool(stats.get("success", False)), str(stats["return_status"]), \
+            elapsed
 
-    def planned_throttle(self) -> np.ndarray:
-        """The throttle of the last solution over the horizon."""
-        u = self.mpc.opt_x_num_unscaled["_u", :, 0]
-        return np.array([float(uk[0]) for uk in u])
+    def plan(self) -> np.ndarray:
+        """The efforts of the last solution over the horizon."""
+        return np.array([float(uk[0]) for uk in self.mpc.opt_x_num_unscaled["_u", :, 0]])
+
+
+@dataclasses.dataclass
+class DoMPCReplay:
+    """What :func:`replay_do_mpc` recorded.
+
+    Attributes
+    ----------
+    variant : VariantRun
+    plans : numpy.ndarray
+        ``(steps, N)`` the efforts of each step's solution.
+    parameters : numpy.ndarray
+        ``(steps, n_p)`` the parameter vector of each solve.
+    """
+
+    variant: VariantRun
+    plans: np.ndarray
+    parameters: np.ndarray
+
+
+def replay_do_mpc(problem: StepProblem) -> DoMPCReplay:
+    """Replay ``problem`` with do-mpc; the timed part is ``MPC.make_step`` only.
+
+    The shift schedule of each step's parameters is this variant's previous successful plan
+    shifted by one sample (before the first, the effort held; from rest with a higher
+    reference ahead, the controller's launch effort), as the speedmpc IPOPT controller builds
+    it. A failed solve (IPOPT not ``success``) is counted; do-mpc applies its iterate
+    regardless, and that is what is recorded.
+    """
+    ocp, step = compiled_step(problem.model, dataclasses.replace(problem.settings, solver="sqp"))
+    tracker = DoMPCSpeedTracker(ocp)
+    n = ocp.horizon
+    times, commands, failed, statuses, plans, parameters = [], [], [], [], [], []
+    plan = None
+    for observation in problem.observations:
+        effort_prev = observation.previous[0] - observation.previous[1]
+        guess = np.full(n, effort_prev) if plan is None else np.concatenate([plan[1:], plan[-1:]])
+        params = step.parameters(observation, np.maximum(guess, 0.0))
+        if observation.speed < LAUNCH_SPEED and np.max(params[ocp.layout.slice("v_ref")]) > LAUNCH_SPEED:
+            params = step.parameters(observation, np.full(n, LAUNCH_EFFORT))
+        e0, success, status, elapsed = tracker.step(params)
+        e0 = float(np.clip(e0, -1.0, 1.0))
+        times.append(elapsed)
+        commands.append((max(e0, 0.0), max(-e0, 0.0)))
+        failed.append(not success)
+        statuses.append(status)
+        plans.append(tracker.plan())
+        parameters.append(params)
+        plan = plans[-1] if success else None
+    variant = VariantRun(np.array(times), np.array(commands), np.array(failed),
+                         "do_mpc MPC.make_step only (parameter filling outside the timed part)",
+                         status=np.array(statuses))
+    return DoMPCReplay(variant, np.array(plans), np.array(parameters))
+
+
+def reference_agreement(problem: StepProblem, replay: DoMPCReplay, steps) -> dict[int, float]:
+    """Largest effort difference between do-mpc's plan and the project's IPOPT reference at ``steps``.
+
+    The reference (:meth:`SpeedTrackingProblem.reference_solver`, tolerance 1e-10) solves each
+    step's parameter vector from the efforts do-mpc started from (its previous solution, or the
+    effort held before the first): the problem is not convex, and a different start can end in a
+    different local minimum. A step where the reference or do-mpc did not succeed maps to NaN.
+    """
+    ocp = build_problem(problem.model, problem.settings)
+    solver, bounds = ocp.reference_solver(), ocp.reference_bounds()
+    slot = ocp.layout.slice("effort_prev")
+    differences = {}
+    for step in steps:
+        params = replay.parameters[step]
+        guess = replay.plans[step - 1] if step > 0 else np.full(ocp.horizon, params[slot][0])
+        rows = np.maximum(np.array(ocp.rows(guess, params)).ravel(), 0.0)
+        result = solver(x0=np.concatenate([guess, rows]), p=params, **bounds)
+        efforts = np.array(result["x"]).ravel()[: ocp.horizon]
+        solved = solver.stats()["success"] and not replay.variant.failed[step]
+        differences[int(step)] = float(np.max(np.abs(efforts - replay.plans[step]))) if solved else float("nan")
+    return differences
 
 
 def run_do_mpc(problem: StepProblem) -> VariantRun:
-    """Replay ``problem`` with do-mpc; the timed part is ``MPC.make_step`` only.
+    """The do-mpc variant: :func:`replay_do_mpc`, with the plans checked against the IPOPT reference.
 
-    The shift-schedule throttle follows the previous successful plan shifted by one sample,
-    as in :class:`speedmpc.mpc.controllers.nmpc.controller.MPCController`. A failed solve (IPOPT not
-    ``success``) is counted;
-    do-mpc applies its iterate regardless, and that is what is recorded.
+    The check (:func:`reference_agreement` at :data:`CHECK_STEPS` steps spread over the replay)
+    is reported as ``max_effort_difference_vs_reference_ipopt`` in the variant's checks.
     """
-    ocp = SpeedTrackingOCP(problem.model, problem.settings)
-    tracker = DoMPCSpeedTracker(ocp)
-    n = problem.settings.horizon
-    times, commands, failed = [], [], []
-    schedule = None
-    for observation in problem.observations:
-        x0 = np.asarray(observation.state[1:3], dtype=float)
-        u_prev = np.asarray(observation.previous, dtype=float)
-        if schedule is None:
-            schedule = np.full(n, u_prev[0])
-        params = ocp.parameters(x0, u_prev, observation.payload, observation.gear, observation.preview, schedule)
-        tracker.set_parameters(params)
-        u0, success, elapsed = tracker.step(x0, u_prev)
-        times.append(elapsed)
-        commands.append(np.clip(u0, 0.0, 1.0))
-        failed.append(not success)
-        if success:
-            planned = tracker.planned_throttle()
-            schedule = np.concatenate([planned[1:], planned[-1:]])
-        else:
-            schedule = np.full(n, u_prev[0])
-    return VariantRun(np.array(times), np.array(commands), np.array(failed),
-                      "do_mpc MPC.make_step only (parameter filling outside the timed part)")
+    replay = replay_do_mpc(problem)
+    steps = np.unique(np.linspace(0, problem.steps - 1, min(CHECK_STEPS, problem.steps)).astype(int))
+    agreement = reference_agreement(problem, replay, steps)
+    values = [value for value in agreement.values() if np.isfinite(value)]
+    replay.variant.checks = {
+        "max_effort_difference_vs_reference_ipopt": max(values) if values else None,
+        "reference_check_steps": [step for step, value in agreement.items() if np.isfinite(value)],
+    }
+    return replay.variant

@@ -1,7 +1,8 @@
 """All benchmarks against peers in one run: ``bench.json`` and ``bench.md``.
 
-1. MPC step time (:mod:`speedmpc.benchmarks.mpc_step`): do-mpc and the speedmpc solvers on the same
-   problem and observations, at each horizon.
+1. MPC step time (:mod:`speedmpc.benchmarks.mpc_step`): do-mpc, the IPOPT reference, the Python
+   controller's compiled SQP and RTI step and the same step exported and replayed in C, on the
+   same problem and observations, at each horizon.
 2. Plant simulation (:mod:`speedmpc.benchmarks.plant_vs_scipy`): ``cvodes`` and ``rk`` against
    ``solve_ivp`` at equal accuracy, full throttle and a 30-minute drive.
 3. Batch throughput (:mod:`speedmpc.benchmarks.batch`).
@@ -21,12 +22,21 @@ from pathlib import Path
 from speedmpc.benchmarks import batch, plant_vs_scipy
 from speedmpc.benchmarks.do_mpc_variant import INSTALL_HINT, do_mpc_available
 from speedmpc.benchmarks.machine import machine_description
-from speedmpc.benchmarks.mpc_step import COMMAND_TOLERANCE, REFERENCE_VARIANT, VARIANTS, build_problem, run_variants
+from speedmpc.benchmarks.mpc_step import (
+    COMMAND_TOLERANCE,
+    REFERENCE_MAX_ITER,
+    REFERENCE_VARIANT,
+    VARIANTS,
+    build_problem,
+    run_variants,
+)
 from speedmpc.models.dynamics import build_vehicle
 from speedmpc.models.errors import SpeedmpcError
 from speedmpc.models.vehicle_file import load_vehicle
 from speedmpc.mpc.atomic import write_text
 
+C_VARIANTS = ("speedmpc_sqp_c", "speedmpc_rti_c")
+"""The exported C step's variants, held to the generated-C goals."""
 GOALS = {
     "mpc_sqp_rti_vs_do_mpc": 10.0,
     "mpc_generated_c_vs_do_mpc": 200.0,
@@ -131,15 +141,16 @@ def goals(benchmarks: dict) -> list[dict]:
                 met = None if figure is None else figure >= GOALS["mpc_sqp_rti_vs_do_mpc"] and row["agrees"]
                 rows.append({"goal": f"{key} {name} >= {GOALS['mpc_sqp_rti_vs_do_mpc']:g}x do-mpc (and agrees)",
                              "figure": figure, "met": met})
-            row = bench["variants"].get("speedmpc_c", {})
-            figure = row.get("speedup_vs_do_mpc")
-            met = None if figure is None else figure >= GOALS["mpc_generated_c_vs_do_mpc"] and row["agrees"]
-            rows.append({"goal": f"{key} speedmpc_c >= {GOALS['mpc_generated_c_vs_do_mpc']:g}x do-mpc (and agrees)",
-                         "figure": figure, "met": met})
-            ratio = row["p99_ms"] / row["median_ms"] if "median_ms" in row else None
-            met = None if ratio is None else ratio <= GOALS["mpc_generated_c_p99_over_median"]
-            rows.append({"goal": f"{key} speedmpc_c p99 <= {GOALS['mpc_generated_c_p99_over_median']:g}x its median",
-                         "figure": ratio, "met": met})
+            for name in C_VARIANTS:
+                row = bench["variants"].get(name, {})
+                figure = row.get("speedup_vs_do_mpc")
+                met = None if figure is None else figure >= GOALS["mpc_generated_c_vs_do_mpc"] and row["agrees"]
+                rows.append({"goal": f"{key} {name} >= {GOALS['mpc_generated_c_vs_do_mpc']:g}x do-mpc (and agrees)",
+                             "figure": figure, "met": met})
+                ratio = row["p99_ms"] / row["median_ms"] if _measured(row) else None
+                met = None if ratio is None else ratio <= GOALS["mpc_generated_c_p99_over_median"]
+                rows.append({"goal": f"{key} {name} p99 <= {GOALS['mpc_generated_c_p99_over_median']:g}x its median",
+                             "figure": ratio, "met": met})
         elif key.startswith("plant"):
             for name in (variant for variant in bench["variants"] if variant != "scipy"):
                 figure = bench["variants"][name]["speedup_vs_scipy"]
@@ -184,10 +195,10 @@ def _summary(report: dict) -> list[str]:
     lines = ["## Summary", ""]
     for key, bench in _mpc_benchmarks(report):
         variants = bench["variants"]
-        base, c, sqp = variants.get("do_mpc"), variants.get("speedmpc_c"), variants.get("speedmpc_sqp")
+        base, c, sqp = variants.get("do_mpc"), variants.get("speedmpc_sqp_c"), variants.get("speedmpc_sqp")
         parts = []
         if _measured(c):
-            parts.append(f"generated C {_number(c['median_ms'])} ms median (p99 {_number(c['p99_ms'])} ms)")
+            parts.append(f"exported C SQP {_number(c['median_ms'])} ms median (p99 {_number(c['p99_ms'])} ms)")
         if _measured(sqp):
             parts.append(f"in-process SQP {_number(sqp['median_ms'])} ms")
         if _measured(base):
@@ -224,7 +235,8 @@ def _method(report: dict) -> list[str]:
         "",
         "`speedmpc bench` (what `make bench` runs) measures the three benchmarks below one after another in one "
         "process on one machine, and writes `bench.json` (per benchmark and variant the median, p99 and largest "
-        "wall time, the speed-up, failed solves, agreement, and the machine: CPU, cores, package versions) and this "
+        "wall time, the speed-up, failed solves, iteration-cap hits, deadline misses, fallbacks, agreement, and the "
+        "machine: CPU, cores, package versions) and this "
         "file, which is generated from `bench.json` alone (`speedmpc.benchmarks.harness.markdown`), so it can be "
         "rewritten from a committed `bench.json` without measuring again. `--quick` is a short run for "
         "development. do-mpc is the `bench` extra (`pip install -e '.[bench]'`); without it a full run stops with "
@@ -258,76 +270,94 @@ def _mpc_section(report: dict) -> list[str]:
     lines = [
         "## 1. MPC step time",
         "",
-        "The car speed-tracking problem of `mpc/controllers/nmpc/controller.py` (default `MPCSettings`: Ts = 0.2 s, "
-        "RK4 multiple shooting, tracking, input-rate, brake and throttle-brake-overlap terms, soft comfort "
-        "acceleration, deceleration and jerk limits as exterior quadratic penalties, speed >= 0 and inputs in "
-        "[0, 1]) on a closed loop of reference steps (80 -> 100 -> 70 -> 90 km/h, flat road), at each horizon N.",
+        "The MPC's optimal control problem (`mpc/controllers/nmpc/problem.py`, default `MPCSettings`: Ts = 0.2 s, "
+        "signed effort e in [-1, 1] per interval (throttle max(e, 0), brake max(-e, 0)), single shooting through "
+        "the stage map (RK4 of the smooth-gear model anchored at the engaged gear), least-squares speed error and "
+        "effort rate, soft comfort acceleration, deceleration and jerk rows with exact L1 and quadratic slack "
+        "penalties, the brake's linear cost as a soft row) on a closed loop of reference steps (80 -> 100 -> 70 "
+        "-> 90 km/h, flat road), at each horizon N.",
         "",
-        "**Replayed observations.** The speedmpc IPOPT controller drives the plant once and every observation it "
-        "saw is recorded; every variant is then fed that same observation sequence (open-loop replay), so all solve "
-        "the same problems, whatever their own commands would have done to the vehicle. A variant agrees if its "
-        f"applied throttle and brake are within {COMMAND_TOLERANCE:g} (of full scale) of the recorded ones at every "
-        "step where neither failed. Times are wall times per step.",
+        f"**Replayed observations.** The IPOPT reference (`solver = \"ipopt\"`, exact Hessian, tolerance 1e-10, "
+        f"at most {REFERENCE_MAX_ITER} iterations so that it converges at every step) drives the plant once and "
+        "every observation it saw is recorded; every variant is then fed that same observation sequence "
+        "(open-loop replay), so all solve the same problems, whatever their own commands would have done to the "
+        f"vehicle. A variant agrees if its applied throttle and brake are within {COMMAND_TOLERANCE:g} (of full "
+        "scale) of the recorded, converged ones at every step where neither failed (`compared steps`); the largest "
+        "difference to the exported C SQP step is shown too. Times are wall times per step.",
         "",
-        "**Identical for speedmpc and do-mpc**: the one-step map (do-mpc gets a `discrete` model whose right-hand "
-        "side is the OCP's own CasADi RK4 function of the smooth-gear model anchored at the engaged gear), the "
-        "horizon, the parameters of each solve (shaped reference, grade and wind preview, payload, engaged gear, "
-        "shift-schedule throttle), every cost term and weight, the bounds, the observations and the agreement test. "
-        "Because do-mpc evaluates the same model functions, any cheaper model evaluation speeds it up as well.",
+        "**Identical for speedmpc and do-mpc**: the stage map (do-mpc gets a `discrete` model whose step is the "
+        "problem's own CasADi function), the horizon, the parameter vector of each solve (shaped reference, grade "
+        "and wind preview, payload, engaged gear, shift-schedule throttle, built by the project's C step), every "
+        "cost term and weight, every soft row with its L1 and quadratic weight, the effort bounds, the "
+        "observations and the agreement test.",
         "",
-        "**Different**: (1) formulation: do-mpc's stage cost sees only a stage's start state, so the accelerations "
-        "of the two previous intervals are two extra states and the comfort terms are switched per stage by "
-        "time-varying parameters; the last speed error is its terminal cost and the input-rate penalty its "
-        "`rterm` (same optimum, 2 more states per stage). (2) Solver: do-mpc runs IPOPT with its defaults (MUMPS, "
-        "tol 1e-8, no `expand`, warm start from its previous solution), output silenced. (3) What is timed: for "
-        "do-mpc only `make_step` (filling its parameters is not timed); for speedmpc the whole "
-        "`MPCController.step` (reference shaping, parameters, warm start, solve, status and bound checks), which "
-        "counts against speedmpc. (4) Failures: speedmpc applies its counted fallback; do-mpc applies IPOPT's last "
-        "iterate regardless (counted here as failed). Steps where either the variant or the reference failed are "
-        "left out of the agreement check (`compared steps`).",
+        "**Different**: (1) formulation: do-mpc states the problem stage-wise (multiple shooting): the next "
+        "speed and load are algebraic states (so that the rows of an interval are rows of its stage), the "
+        "previous interval's acceleration is an extra state for the jerk rows, each soft row has an explicit "
+        "slack input (>= 0) and a nonlinear constraint `c - s <= 0`, the effort rate is its `rterm`, and the "
+        "engine load is bounded to [0, 1.5], which no rollout meets (without it IPOPT's iterates leave the "
+        "physical region and a warm-started solve takes about ten times the iterations). At the plans checked "
+        "(see the do-mpc row's check) the converged efforts equal the IPOPT reference's on the same parameter "
+        "vectors. (2) Solver: do-mpc runs IPOPT with its defaults (MUMPS, tol 1e-8, no `expand`, warm start from "
+        "its previous solution), output silenced. (3) What is timed: for do-mpc only `make_step` (filling its "
+        "parameters is not timed); for the Python controller the whole `MPCController.step`, which counts "
+        "against speedmpc. (4) Failures: speedmpc applies its counted fallback (shifted plan, then PI); do-mpc "
+        "applies IPOPT's last iterate regardless (counted here as failed).",
         "",
         "The variants:",
         "",
-        "- **speedmpc_ipopt**: exact Hessian, tol 1e-6, warm start; the reference whose closed loop is recorded.",
-        "- **speedmpc_sqp**: Gauss-Newton `sqpmethod` + `qrqp`, up to 8 line-search trials per iteration, iterated "
-        "until the KKT residuals meet primal 1e-6 and dual 1e-4 (at most 100 iterations).",
-        "- **speedmpc_rti**: the same iterations capped at 3 per sample; it never waits for convergence.",
-        "- **speedmpc_sqp_mx**: the SQP controller on the MX form of the OCP, the form the C export is generated "
-        "from.",
-        "- **speedmpc_c**: that controller exported as C (`speedmpc export-c`), built with gcc -O2 -fno-math-errno "
-        "-fno-semantic-interposition (the export's Makefile) and fed the same observations by the export's "
-        "`speedmpc_replay`, which times every `speedmpc_step` call in C on one workspace, so warm starts carry "
-        "over as in a controller; its commands are also compared with speedmpc_sqp_mx (its twin). The C step has "
-        "no PI fallback: a step that returns no command counts as failed.",
+        "- **speedmpc_ipopt**: the IPOPT reference, warm-started from its shifted plan; its closed loop is the "
+        "recorded one.",
+        "- **speedmpc_sqp**: the compiled C step called from Python (ctypes): Gauss-Newton SQP, the condensed QP "
+        "solved by the step's interior-point solver, a backtracking line search on the exact-penalty merit, "
+        "iterated until the step's infinity norm is below 1e-6 (at most `max_iter` = 30 iterations; a step at the "
+        "cap is not applied and counts in `cap hits`).",
+        "- **speedmpc_rti**: the same step as a real-time iteration: one linearisation and QP (the preparation), "
+        "then the feedback for the measured state; it never waits for convergence.",
+        "- **speedmpc_sqp_c**, **speedmpc_rti_c**: the same step exported as C (`speedmpc export-c`), built with "
+        "gcc -O2 -fno-math-errno -fno-semantic-interposition (the export's Makefile) and fed the same observations "
+        "by the export's `speedmpc_replay`, which times every `speedmpc_step` call in C on one workspace, so warm "
+        "starts carry over as in a controller. It is the Python controller's implementation, so their commands "
+        "must be identical (checked below). The C step has no PI fallback: a step that returns no command counts "
+        "as failed.",
         "- **do_mpc**: as above, replayed twice (first and after all other variants), both passes pooled.",
         "",
-        "How to read the tables: for the SQP variants (in Python and in C) the median is a step during steady "
-        "tracking, where the warm-started SQP converges in one iteration plus one KKT test; their p99 and largest "
-        "times come from the samples after a reference step, where the SQP needs several iterations, each about as "
-        "costly as a median step. RTI caps that number, so its time is bounded, but its commands then differ from "
-        "the converged ones.",
+        "Columns: `cap hits` are steps whose status is `Maximum_Iterations_Exceeded`, `deadline misses` steps that "
+        "ran out of the step's time budget (the sample time), `fallbacks` steps whose command is not the step's "
+        "own solution; `feedback median` is the RTI feedback phase's time measured in C.",
         "",
     ]
     for _key, bench in _mpc_benchmarks(report):
         lines += [f"### {bench['benchmark']}", "",
-                  "| variant | median ms | p99 ms | max ms | speed-up vs do-mpc | failed solves | compared steps "
-                  "| max command diff | p99 command diff | agrees |",
-                  "|---|---|---|---|---|---|---|---|---|---|"]
+                  "| variant | median ms | p99 ms | max ms | feedback median ms | speed-up vs do-mpc | failed solves "
+                  "| cap hits | deadline misses | fallbacks | compared steps | max command diff | p99 command diff "
+                  "| max diff vs sqp_c | agrees |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for name, row in bench["variants"].items():
             if "skipped" in row:
-                lines.append(f"| {name} | skipped: {row['skipped']} |  |  |  |  |  |  |  |  |")
+                lines.append(f"| {name} | skipped: {row['skipped']} |" + "  |" * 13)
                 continue
             lines.append(
                 f"| {name} | {_number(row['median_ms'])} | {_number(row['p99_ms'])} | {_number(row['max_ms'])} | "
-                f"{_number(row['speedup_vs_do_mpc'])} | {row['failed_solves']} / {row['steps']} | "
+                f"{_number(row.get('feedback_median_ms'))} | {_number(row['speedup_vs_do_mpc'])} | "
+                f"{row['failed_solves']} / {row['steps']} | {_number(row.get('iteration_cap_hits'))} | "
+                f"{_number(row.get('deadline_misses'))} | {_number(row.get('fallbacks'))} | "
                 f"{row['compared_steps']} | {_number(row['max_command_difference'])} | "
-                f"{_number(row['p99_command_difference'])} | {_number(row['agrees'])} |"
+                f"{_number(row['p99_command_difference'])} | {_number(row.get('max_command_difference_vs_sqp_c'))} | "
+                f"{_number(row['agrees'])} |"
             )
         for name, row in bench["variants"].items():
-            if "twin" in row:
+            if "same_step_as" in row:
                 lines.append(
-                    f"\n{name} against its in-process twin {row['twin']}: largest command difference "
-                    f"{row['max_difference_to_twin']:.3g}; same failed steps: {_number(row['same_failures_as_twin'])}."
+                    f"\n{name} against {row['same_step_as']} (the same step called from Python): identical "
+                    f"commands: {_number(row['identical_commands'])} (largest difference "
+                    f"{_number(row['max_difference_to_same_step'])})."
+                )
+            if row.get("max_effort_difference_vs_reference_ipopt") is not None:
+                lines.append(
+                    f"\n{name}'s converged plans against the IPOPT reference on the same parameter vectors and "
+                    f"start (steps {', '.join(map(str, row['reference_check_steps']))}): largest effort difference "
+                    f"{row['max_effort_difference_vs_reference_ipopt']:.2g}."
                 )
             if "median_ms_passes" in row:
                 first, second = row["median_ms_passes"]
@@ -435,7 +465,8 @@ def _goals_section(report: dict) -> list[str]:
         "## Goals",
         "",
         f"The targets (`GOALS` in `speedmpc.benchmarks.harness`): the in-process SQP and RTI at least "
-        f"{GOALS['mpc_sqp_rti_vs_do_mpc']:g}x do-mpc's median step with agreeing commands; the generated C at least "
+        f"{GOALS['mpc_sqp_rti_vs_do_mpc']:g}x do-mpc's median step with agreeing commands; the exported C SQP and "
+        f"RTI at least "
         f"{GOALS['mpc_generated_c_vs_do_mpc']:g}x, agreeing, with a p99 within "
         f"{GOALS['mpc_generated_c_p99_over_median']:g}x its own median; each plant method at least "
         f"{GOALS['simulation_vs_scipy']:g}x scipy at equal accuracy; the batch at least "

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -11,6 +11,9 @@ from speedmpc.models.errors import SpeedmpcError
 from speedmpc.mpc.controllers.base import Observation
 from speedmpc.mpc.controllers.nmpc.controller import MPCSettings
 from speedmpc.mpc.controllers.pi.controller import PISettings
+
+ITERATION_CAP_STATUS = "Maximum_Iterations_Exceeded"
+"""The status (of IPOPT and of the project's C step alike) of a solve that reached its iteration cap."""
 
 
 @dataclass(frozen=True)
@@ -21,13 +24,16 @@ class StepProblem:
     ----------
     model : VehicleModel
     settings : MPCSettings
-        Horizon, weights and constraints; ``solver`` is each variant's own choice.
+        Horizon, weights and constraints; ``solver`` (and the IPOPT reference's iteration cap) is
+        each variant's own choice.
     fallback : PISettings
         The PI fallback of the speedmpc controllers.
     observations : tuple of Observation
         The recorded observations, one per sample.
     reference_commands : numpy.ndarray
         ``(steps, 2)`` throttle and brake the reference variant applied.
+    reference_failed : numpy.ndarray
+        Boolean per step: the reference variant did not apply its own solution there.
     """
 
     model: VehicleModel
@@ -35,6 +41,7 @@ class StepProblem:
     fallback: PISettings
     observations: tuple[Observation, ...]
     reference_commands: np.ndarray
+    reference_failed: np.ndarray
 
     @property
     def steps(self) -> int:
@@ -53,15 +60,32 @@ class VariantRun:
     commands : numpy.ndarray
         ``(steps, 2)`` applied throttle and brake.
     failed : numpy.ndarray
-        Boolean per step: the solver did not return a usable solution.
+        Boolean per step: the step's own solution was not applied (failed or rejected solve).
     note : str
         How the variant was timed or set up, for the report.
+    status : numpy.ndarray, optional
+        The solver's status name of each step; a step that ended at its iteration cap is
+        :data:`ITERATION_CAP_STATUS`.
+    deadline_missed : numpy.ndarray, optional
+        Boolean per step: the step ran out of its time budget.
+    fallback : numpy.ndarray, optional
+        Per step what was applied instead of the step's own solution (``""`` for nothing, else
+        e.g. ``"shifted_plan"``, ``"pi"``, or ``"none"`` where no command was returned).
+    feedback_times : numpy.ndarray, optional
+        A real-time iteration's feedback phase of each step [s].
+    checks : dict
+        Further figures of the variant for the report (e.g. a check against a reference).
     """
 
     solve_times: np.ndarray
     commands: np.ndarray
     failed: np.ndarray
     note: str = ""
+    status: np.ndarray | None = None
+    deadline_missed: np.ndarray | None = None
+    fallback: np.ndarray | None = None
+    feedback_times: np.ndarray | None = None
+    checks: dict = field(default_factory=dict)
 
 
 class VariantUnavailable(SpeedmpcError):

@@ -13,7 +13,7 @@ from speedmpc.benchmarks.plant_vs_scipy import run
 from speedmpc.benchmarks.step_problem import VariantRun
 from speedmpc.mpc.cli import main
 
-SMOKE = BenchConfig("smoke", horizons=(20,), mpc_duration=2.0, full_throttle_s=1.0, drive_cycle_s=2.0,
+SMOKE = BenchConfig("smoke", horizons=(20,), mpc_duration=1.0, full_throttle_s=1.0, drive_cycle_s=2.0,
                     plant_repeats=1, plant_target=1e-5, vehicles=8, batch_s=2.0, batch_repeats=1,
                     require_do_mpc=False)
 
@@ -27,25 +27,34 @@ def test_plant_benchmark_harness_runs_and_variants_agree():
 
 
 def test_mpc_variants_solve_the_same_problem_and_agree(car):
-    problem = build_problem(car, 20, 3.0)
-    assert problem.steps == 16
-    rows = run_variants(problem)
+    problem = build_problem(car, 20, 1.2)
+    assert problem.steps == 7 and not problem.reference_failed.any()
+    names = ["do_mpc", "speedmpc_ipopt", "speedmpc_sqp", "speedmpc_rti", "speedmpc_sqp_c", "speedmpc_rti_c"]
+    rows = run_variants(problem, names)
     assert rows["speedmpc_ipopt"]["max_command_difference"] == 0.0  # the replay reproduces the recording
-    # the generated C is the exact twin of the MX controller: same commands to rounding
-    assert rows["speedmpc_c"]["twin"] == "speedmpc_sqp_mx"
-    assert rows["speedmpc_c"]["max_difference_to_twin"] <= 1e-12 and rows["speedmpc_c"]["same_failures_as_twin"]
-    for name in ("speedmpc_sqp", "speedmpc_sqp_mx", "speedmpc_c", "do_mpc"):
+    # the Python controller and the C export run one step: identical commands
+    for name, python_name in (("speedmpc_sqp_c", "speedmpc_sqp"), ("speedmpc_rti_c", "speedmpc_rti")):
+        assert rows[name]["same_step_as"] == python_name and rows[name]["identical_commands"], name
+    assert rows["speedmpc_sqp_c"]["max_command_difference_vs_sqp_c"] == 0.0
+    for name in ("speedmpc_rti", "speedmpc_rti_c"):
+        assert 0 < rows[name]["feedback_median_ms"] <= rows[name]["median_ms"]
+    for name in ("speedmpc_sqp", "speedmpc_sqp_c", "do_mpc"):
         row = rows[name]
         if "skipped" in row:
             assert "pip install -e '.[bench]'" in row["skipped"]
             continue
-        assert row["failed_solves"] == 0
+        assert row["failed_solves"] == 0 and row["iteration_cap_hits"] == 0
         assert row["max_command_difference"] <= COMMAND_TOLERANCE, name
         assert row["median_ms"] > 0 and row["p99_ms"] <= row["max_ms"]
+    for name in ("speedmpc_sqp", "speedmpc_rti", "speedmpc_sqp_c", "speedmpc_rti_c"):
+        assert rows[name]["fallbacks"] == 0 and rows[name]["deadline_misses"] == 0, name
+    if "skipped" not in rows["do_mpc"]:
+        # do-mpc's stage-wise statement has the reference's optimum
+        assert rows["do_mpc"]["max_effort_difference_vs_reference_ipopt"] <= 1e-4
 
 
 def test_a_registered_variant_is_measured_and_a_wrong_answer_is_caught(car):
-    problem = build_problem(car, 20, 1.0)
+    problem = build_problem(car, 20, 0.4)
 
     def wrong(p):
         return VariantRun(np.full(p.steps, 1e-3), np.ones((p.steps, 2)), np.zeros(p.steps, dtype=bool), "test")
@@ -108,7 +117,7 @@ def test_missing_do_mpc_is_skipped_in_quick_mode_and_stops_a_full_run(monkeypatc
 
 
 def test_the_baseline_is_replayed_twice_and_pooled(car, monkeypatch):
-    problem = build_problem(car, 20, 1.0)
+    problem = build_problem(car, 20, 0.4)
     calls = []
 
     def baseline(p):
