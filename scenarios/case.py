@@ -15,8 +15,10 @@ from speedmpc.models.checks import require_positive
 from speedmpc.models.simulate import Profile
 
 MAX_SAMPLES = 10_000_000
-"""Most controller samples of one run (``duration / sample_time``): the closed loop stores
-every sample's state, so a run is refused beyond this (about 1.3 GB of series)."""
+"""Most samples (``duration / sample_time``) of a run held in memory, which preallocates every
+sample's state (about 1.3 GB of series): a closed loop run at once, a costed baseline, an
+open-loop run. A longer closed loop runs in segments, streamed to its files
+(``speedmpc.mpc.simulation.long_drive``), up to the week of a scenario's duration."""
 
 
 @dataclass(frozen=True)

@@ -96,8 +96,9 @@ FIELDS = (
         "duration",
         "Simulated time.",
         unit="s",
-        allowed=f"at least one `sample_time` (closed loop) or one plant step 0.01 s (open loop); "
-        f"at most {MAX_SAMPLES:,} samples of `sample_time`",
+        allowed=f"at least one `sample_time` (closed loop) or one plant step 0.01 s (open loop); at most "
+        f"{MAX_DURATION:g} s (a week); an open-loop run, held in memory, at most {MAX_SAMPLES:,} samples of "
+        "`sample_time` (a long closed loop is streamed to its files)",
         low=0.0,
         high=MAX_DURATION,
         low_open=True,
@@ -573,12 +574,12 @@ def parse_scenario(raw: dict, path: str | Path = "<memory>") -> Scenario:
     if duration < shortest - 1e-9:
         what = f"one sample_time ({sample_time:g} s)" if kind == "closed_loop" else "one plant step (0.01 s)"
         r.fail("duration", duration, f"must be at least {what}: a shorter run never advances the plant")
-    if duration / sample_time > MAX_SAMPLES:
+    if kind == "open_loop" and duration / sample_time > MAX_SAMPLES:
         r.fail(
             "duration",
             duration,
-            f"with sample_time = {sample_time:g} s this is {duration / sample_time:,.0f} samples: at most "
-            f"{MAX_SAMPLES:,} samples per run (shorten the duration or raise sample_time)",
+            f"with sample_time = {sample_time:g} s this is {duration / sample_time:,.0f} samples: an open-loop run "
+            f"holds at most {MAX_SAMPLES:,} samples (shorten the duration or raise sample_time)",
         )
     speed0 = r.field(raw, "initial_speed_kmh") * KMH
     position0 = r.field(raw, "initial_position_m")

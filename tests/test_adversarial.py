@@ -905,7 +905,6 @@ def test_strict_numbers_still_accept_decimal_forms(tmp_path):
 SCENARIO_CASES = [
     ("shorter-than-a-sample", {"duration": 0.05}, "duration", "at least one sample_time"),
     ("half-a-sample", {"duration": 0.1, "sample_time": 0.2}, "duration", "at least one sample_time"),
-    ("week-at-10ms", {"duration": 604800.0, "sample_time": 0.01}, "duration", "samples per run"),
     ("ten-days", {"duration": 864000.0}, "duration", "must lie in"),
     ("duration-1e12", {"duration": 1e12}, "duration", "must lie in"),
     ("sample-not-multiple", {"sample_time": 0.015}, "sample_time", "multiple of the plant step"),
@@ -979,6 +978,21 @@ def test_open_loop_duration_below_a_plant_step_is_refused(tmp_path):
     path.write_text(dumps(raw), encoding="utf-8")
     with pytest.raises(ScenarioFileError, match="one plant step"):
         load_scenario(path)
+
+
+def test_a_closed_loop_week_at_10ms_loads_and_an_open_loop_one_is_refused(tmp_path):
+    """A closed-loop run that long is streamed in segments; an open-loop run is held in memory."""
+    path = _scenario(tmp_path, duration=604800.0, sample_time=0.01)
+    assert load_scenario(path).case.duration == 604800.0
+    raw = tomllib.loads(
+        (resources.files("speedmpc.scenarios") / "files" / "thesis_car_full_throttle.toml").read_text(encoding="utf-8")
+    )
+    raw.update(duration=604800.0, sample_time=0.01)
+    open_loop = tmp_path / "open.toml"
+    open_loop.write_text(dumps(raw), encoding="utf-8")
+    with pytest.raises(ScenarioFileError, match="an open-loop run holds at most") as info:
+        load_scenario(open_loop)
+    assert info.value.field == "duration"
 
 
 def test_controllers_for_an_open_loop_scenario_are_refused(tmp_path, capsys):

@@ -58,27 +58,42 @@ def duration_seconds(text: str | None) -> float | None:
     return seconds
 
 
-def with_duration(scenario: Scenario, seconds: float | None) -> Scenario:
+def with_duration(scenario: Scenario, seconds: float | None, streamed: bool = True) -> Scenario:
     """``scenario`` simulating ``seconds`` instead of its own duration (unchanged if ``None``).
+
+    Parameters
+    ----------
+    scenario : Scenario
+    seconds : float or None
+    streamed : bool
+        Whether a long closed loop may stream (``run``: up to a week); ``False`` holds every run
+        in memory (``compare``), at most :data:`~speedmpc.scenarios.case.MAX_SAMPLES` samples.
 
     Raises
     ------
     SpeedmpcError
         If the scenario's limits refuse it: shorter than one sample time (closed loop) or one
-        plant step of 0.01 s (open loop), or more samples than a run holds.
+        plant step of 0.01 s (open loop), or longer than a week or than a run held in memory holds.
     """
     if seconds is None:
         return scenario
     closed = scenario.kind == "closed_loop"
     shortest = scenario.sample_time if closed else 0.01
-    longest = min(MAX_DURATION, MAX_SAMPLES * scenario.sample_time)
+    longest = in_memory_limit(scenario) if not (closed and streamed) else MAX_DURATION
     if seconds < shortest - 1e-9 or seconds > longest:
         what = f"one sample time ({shortest:g} s)" if closed else f"one plant step ({shortest:g} s)"
+        why = "a week"
+        if longest < MAX_DURATION:
+            why = f"{MAX_SAMPLES:,} samples of {scenario.sample_time:g} s in memory"
         raise SpeedmpcError(
-            f"--duration {seconds:g}: {scenario.name} runs at least {what} and at most {longest:g} s "
-            f"({MAX_SAMPLES:,} samples of {scenario.sample_time:g} s, and a week)"
+            f"--duration {seconds:g}: {scenario.name} runs at least {what} and at most {longest:g} s ({why})"
         )
     return dataclasses.replace(scenario, case=dataclasses.replace(scenario.case, duration=seconds))
+
+
+def in_memory_limit(scenario: Scenario) -> float:
+    """Longest duration [s] of ``scenario`` whose runs are held in memory (a week at most)."""
+    return min(MAX_DURATION, MAX_SAMPLES * scenario.sample_time)
 
 
 def report_failures(results: dict, scenario: str | None = None) -> int:
@@ -99,7 +114,7 @@ def run_command(args) -> int:
     out = args.out or f"results/runs/{scenario.name}"
     start = time.perf_counter()
     with OutputFolder(out, "run"):
-        results = run_scenario(scenario, controllers, progress=ProgressBar(scenario.name))
+        results = run_scenario(scenario, controllers, progress=ProgressBar(scenario.name), series_dir=out)
         signals.check()  # a signal that native code turned into a failed run
         paths = write_run(out, scenario, results)
     print((Path(out) / "summary.md").read_text(encoding="utf-8"))
@@ -128,8 +143,14 @@ def _scenarios(text: str | None) -> list:
 
 
 def _check_controllers(scenarios: list[Scenario], controllers: list[str] | None) -> None:
-    """Refuse, before anything runs, a ``--controllers`` name some scenario does not configure."""
+    """Refuse, before anything runs, a ``--controllers`` name some scenario does not configure, or a scenario
+    too long for a run held in memory (compare streams none)."""
     for scenario in scenarios:
+        if scenario.case.duration > in_memory_limit(scenario):
+            raise SpeedmpcError(
+                f"--scenarios: {scenario.name} runs {scenario.case.duration:g} s: compare holds its runs in memory, "
+                f"at most {in_memory_limit(scenario):g} s ({MAX_SAMPLES:,} samples); run it with 'speedmpc run'"
+            )
         for name in controllers or ():
             if name not in scenario.controllers:
                 raise SpeedmpcError(
@@ -142,7 +163,7 @@ def compare_command(args) -> int:
     """Run the closed-loop scenarios with their controllers and write the comparison; return the exit status."""
     seconds = duration_seconds(args.duration)
     controllers = _controllers(args.controllers)
-    scenarios = [with_duration(s, seconds) for s in _scenarios(args.scenarios)]
+    scenarios = [with_duration(s, seconds, streamed=False) for s in _scenarios(args.scenarios)]
     _check_controllers(scenarios, controllers)
     start = time.perf_counter()
     runs = []

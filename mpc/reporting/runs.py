@@ -10,7 +10,9 @@ reference, and the road grade below it when the road has a profile), ``accelerat
 (with the comfort limits), ``throttle_brake.png``, ``gear.png`` and ``engine_speed.png``. An
 open-loop (thesis) run writes the plant's (``t_s``, ``v_mps``, ``a_mps2``, ``gear``) and the
 LPF's (``t_s``, ``v_mps``, ``a_mps2``) trajectories and their times to speed. ``compare``
-adds ``compare.csv``, ``compare.md`` and ``compare.png`` across scenarios.
+adds ``compare.csv``, ``compare.md`` and ``compare.png`` across scenarios. A streamed run
+(:class:`~speedmpc.mpc.simulation.long_drive.StreamedRun`) wrote its ``<controller>.csv`` while
+it ran; its figures show every n-th sample, and ``summary.md`` says so.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from speedmpc.mpc.atomic import save_figure, write_text
 from speedmpc.mpc.controllers.base import OK
 from speedmpc.mpc.reporting.formats import METRIC_LABELS, cell, controller_colors, csv_table, json_safe, markdown_table
 from speedmpc.mpc.simulation.closed_loop import ResultKind, RunResult, file_columns
+from speedmpc.mpc.simulation.long_drive import StreamedRun
 from speedmpc.mpc.simulation.metrics import FINISHED, METRIC_NAMES, reported_metrics
 from speedmpc.scenarios.scenario import Scenario
 
@@ -181,7 +184,11 @@ def summary_markdown(scenario: Scenario, results: dict[str, RunResult]) -> str:
         ResultKind.CLOSED_LOOP: "closed loop on the plant",
         ResultKind.COSTED_TRAJECTORY: "trajectory costed on the vehicle",
     }
-    notes = [f"- `{name}` ({how[r.kind]}): {r.message}; status {r.status}" for name, r in results.items()]
+    notes = [
+        f"- `{name}` ({how[r.kind]}): {r.message}; status {r.status}"
+        + (f"; {r.note}" if isinstance(r, StreamedRun) else "")
+        for name, r in results.items()
+    ]
     return (
         f"# {scenario.name}\n\n{scenario.description}\n\nVehicle: {scenario.vehicle.name}; "
         f"{scenario.case.duration:g} s at a sample time of {scenario.sample_time:g} s.\n\n"
@@ -193,11 +200,15 @@ def summary_markdown(scenario: Scenario, results: dict[str, RunResult]) -> str:
 
 
 def write_run(out_dir: str | Path, scenario: Scenario, results: dict) -> list[Path]:
-    """Write every output of one scenario run into ``out_dir``; return the paths written."""
+    """Write every output of one scenario run into ``out_dir``; return the paths written.
+
+    A :class:`~speedmpc.mpc.simulation.long_drive.StreamedRun` has written its series already, to
+    ``out_dir/<controller>.csv`` (it is listed, not written again).
+    """
     out = Path(out_dir)
     if scenario.kind == "open_loop":
         return _write_open_loop(out, scenario, results)
-    written = [write_text(out / f"{name}.csv", series_csv(r)) for name, r in results.items()]
+    written = [_series_file(out, name, r) for name, r in results.items()]
     rows = metrics_rows(results)
     written.append(
         write_text(
@@ -223,6 +234,16 @@ def write_run(out_dir: str | Path, scenario: Scenario, results: dict) -> list[Pa
     for file, fig in run_figures(scenario, results).items():
         written.append(save_figure(fig, out / file, dpi=110))
     return written
+
+
+def _series_file(out: Path, name: str, result: RunResult) -> Path:
+    """``out/<name>.csv``: written from the series, or, for a streamed run, the file it streamed to."""
+    path = out / f"{name}.csv"
+    if not isinstance(result, StreamedRun):
+        return write_text(path, series_csv(result))
+    if result.series_path is None or Path(result.series_path).resolve() != path.resolve():
+        raise ValueError(f"write_run: the streamed run of {name} wrote its series to {result.series_path}, not {path}")
+    return path
 
 
 def _write_open_loop(out: Path, scenario: Scenario, results: dict) -> list[Path]:
