@@ -353,7 +353,8 @@ def write_compare(out_dir: str | Path, runs: list[tuple[Scenario, dict[str, RunR
     text = (
         "# MPC vs PI vs LPF across the bundled closed-loop scenarios\n\nWritten by `speedmpc compare`; "
         "one folder per scenario holds its time series, metrics and figures. `not_ok_samples` counts samples "
-        "whose status was not `ok`: failed MPC solves (each replaced by a counted fallback) and, for the LPF, "
+        "whose status was not `ok`: MPC steps that failed (each replaced by a counted fallback) or ended at "
+        "the iteration cap (their last iterate applied) and, for the LPF, "
         "samples at which the vehicle cannot deliver the LPF's trajectory (the LPF knows no vehicle forces). "
         "`status` is `finished` or `failed` (a run that failed has no metrics).\n\n" + markdown_table(rows, columns)
     )

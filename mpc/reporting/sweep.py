@@ -132,7 +132,8 @@ def write_aggregate(
         f"# Sweep {study_name}\n\n{description}\n\nWritten by `speedmpc sweep`; runs: {status}. "
         "One record per run is in `runs/` (key = hash of the run's parameters); metric definitions in "
         "`mpc/simulation/metrics.py`; `not_ok_samples` counts samples whose controller status was not `ok` "
-        "(for the MPC each applied a counted fallback).\n\n" + markdown_table(rows, columns)
+        "(for the MPC a step that fell back, counted in `fallbacks`, or ended at the iteration cap with its "
+        "last iterate applied).\n\n" + markdown_table(rows, columns)
     )
     written.append(write_text(out / md_name, text))
     fig = summary_figure(rows, parameters)
