@@ -28,6 +28,7 @@ from __future__ import annotations
 import dataclasses
 import fcntl
 import json
+import math
 import os
 import pickle
 import shutil
@@ -295,17 +296,13 @@ def reference_agreement(problem: StepProblem, run: AcadosRun, steps) -> dict[int
     effort held over the horizon; a step where it does not succeed maps to NaN.
     """
     ocp = build_problem(problem.model, problem.settings)
-    solver, bounds = ocp.reference_solver(), ocp.reference_bounds()
+    solver = ocp.reference_solver()
     slot = ocp.layout.slice("effort_prev")
     differences = {}
     for step in steps:
         params = run.parameters[step]
-        guess = np.full(ocp.horizon, params[slot][0])
-        rows = np.maximum(np.array(ocp.rows(guess, params)).ravel(), 0.0)
-        result = solver(x0=np.concatenate([guess, rows]), p=params, **bounds)
-        efforts = np.array(result["x"]).ravel()[:ocp.horizon]
-        success = solver.stats()["success"]
-        differences[int(step)] = float(np.max(np.abs(efforts - run.plans[step]))) if success else float("nan")
+        efforts, stats = ocp.solve_reference(solver, params, np.full(ocp.horizon, params[slot][0]))
+        differences[int(step)] = float(np.max(np.abs(efforts - run.plans[step]))) if stats["success"] else math.nan
     return differences
 
 

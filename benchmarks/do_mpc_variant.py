@@ -288,16 +288,14 @@ def reference_agreement(problem: StepProblem, replay: DoMPCReplay, steps) -> dic
     different local minimum. A step where the reference or do-mpc did not succeed maps to NaN.
     """
     ocp = build_problem(problem.model, problem.settings)
-    solver, bounds = ocp.reference_solver(), ocp.reference_bounds()
+    solver = ocp.reference_solver()
     slot = ocp.layout.slice("effort_prev")
     differences = {}
     for step in steps:
         params = replay.parameters[step]
         guess = replay.plans[step - 1] if step > 0 else np.full(ocp.horizon, params[slot][0])
-        rows = np.maximum(np.array(ocp.rows(guess, params)).ravel(), 0.0)
-        result = solver(x0=np.concatenate([guess, rows]), p=params, **bounds)
-        efforts = np.array(result["x"]).ravel()[: ocp.horizon]
-        solved = solver.stats()["success"] and not replay.variant.failed[step]
+        efforts, stats = ocp.solve_reference(solver, params, guess)
+        solved = stats["success"] and not replay.variant.failed[step]
         differences[int(step)] = float(np.max(np.abs(efforts - replay.plans[step]))) if solved else float("nan")
     return differences
 

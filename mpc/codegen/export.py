@@ -25,7 +25,6 @@ from importlib import resources
 from pathlib import Path
 
 import casadi as ca
-import numpy as np
 
 from speedmpc.models.dynamics import VehicleModel, build_vehicle
 from speedmpc.models.gears import UPSHIFT_RESERVE
@@ -33,7 +32,7 @@ from speedmpc.models.simulate import Plant, Profile
 from speedmpc.mpc.atomic import OutputFolder
 from speedmpc.mpc.controllers.nmpc.controller import MPCSettings, build_problem, step_settings
 from speedmpc.mpc.controllers.nmpc.problem import SpeedTrackingProblem
-from speedmpc.mpc.controllers.nmpc.step_library import c_array, c_number, write_step_sources
+from speedmpc.mpc.controllers.nmpc.step_library import c_array, c_defines, write_step_sources
 from speedmpc.mpc.controllers.registry import mpc_settings
 from speedmpc.mpc.simulation.closed_loop import PLANT_DT, initial_state
 from speedmpc.scenarios.case import DrivingCase
@@ -254,9 +253,7 @@ def _config(
         '#include "speedmpc_problem.h"',
         "",
     ]
-    for key, value in defines.items():
-        text = str(value) if isinstance(value, (int, np.integer)) else c_number(value)
-        lines.append(f"#define SPEEDMPC_{key} {text}")
+    lines += c_defines(defines)
     lines += [
         "",
         "/* overall ratios (gear ratio times that gear's final drive), first gear first */",

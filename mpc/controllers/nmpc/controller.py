@@ -265,13 +265,9 @@ class MPCController(Controller):
         if x0[0] < LAUNCH_SPEED and np.max(reference) > LAUNCH_SPEED:
             guess = np.full(n, LAUNCH_EFFORT)
             params = self.compiled.parameters(observation, np.maximum(guess, 0.0))
-        bounds = self.problem.reference_bounds()
-        rows = np.array(self.problem.rows(guess, params)).ravel() if np.all(np.isfinite(params)) else None
         solved, status, iterations = False, "invalid_input", 0
-        if rows is not None and np.all(np.isfinite(rows)):
-            result = self.reference(x0=np.concatenate([guess, np.maximum(rows, 0.0)]), p=params, **bounds)
-            stats = self.reference.stats()
-            efforts = np.array(result["x"]).ravel()[:n]
+        if np.all(np.isfinite(params)) and np.all(np.isfinite(np.array(self.problem.rows(guess, params)))):
+            efforts, stats = self.problem.solve_reference(self.reference, params, guess)
             iterations = int(stats.get("iter_count", 0))
             solved = bool(stats.get("success", False)) and bool(np.all(np.isfinite(efforts)))
             status = "Solve_Succeeded" if solved else str(stats.get("return_status", "unknown"))

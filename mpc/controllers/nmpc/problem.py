@@ -284,6 +284,16 @@ class SpeedTrackingProblem:
                 "ipopt.sb": "yes", "ipopt.acceptable_iter": 0, "ipopt.bound_relax_factor": 0.0}
         return ca.nlpsol("mpc_reference", "ipopt", nlp, opts)
 
+    def solve_reference(self, solver: ca.Function, params, guess) -> tuple[np.ndarray, dict]:
+        """Solve :meth:`reference_solver` on ``params`` from the efforts ``guess`` (slacks at ``max(c, 0)``).
+
+        Returns the efforts and the solver's statistics (``success``, ``return_status``, ``iter_count``).
+        """
+        guess = np.asarray(guess, dtype=float)
+        slacks = np.maximum(np.array(self.rows(guess, params)).ravel(), 0.0)
+        result = solver(x0=np.concatenate([guess, slacks]), p=params, **self.reference_bounds())
+        return np.array(result["x"]).ravel()[: self.horizon], solver.stats()
+
     def reference_bounds(self) -> dict[str, np.ndarray]:
         """Bounds of :meth:`reference_solver`: efforts in [-1, 1], slacks ≥ 0, rows ≤ slacks."""
         n = self.horizon

@@ -49,6 +49,14 @@ def c_array(kind: str, name: str, values) -> str:
     return f"const {kind} {name}[{max(len(values), 1)}] = {{{body}}};\n"
 
 
+def c_defines(defines: dict[str, float | int]) -> list[str]:
+    """``#define SPEEDMPC_<KEY> value`` lines (integers as they are, floats as C literals)."""
+    return [
+        f"#define SPEEDMPC_{key} {value if isinstance(value, (int, np.integer)) else c_number(value)}"
+        for key, value in defines.items()
+    ]
+
+
 def _work_sizes(functions: list[ca.Function]) -> dict[str, int]:
     return {
         "SZ_ARG": max(f.sz_arg() for f in functions),
@@ -88,9 +96,7 @@ def write_step_sources(problem: SpeedTrackingProblem, settings: dict[str, float 
         *problem.c_config(),
         "",
     ]
-    for key, value in defines.items():
-        text = str(value) if isinstance(value, (int, np.integer)) else c_number(value)
-        lines.append(f"#define SPEEDMPC_{key} {text}")
+    lines += c_defines(defines)
     data = problem.c_data()
     lines += ["", c_status_enum(), "", "/* linear maps of the residuals and soft rows in y = [v, e, p]; weights */"]
     for name, (kind, values) in data.items():
