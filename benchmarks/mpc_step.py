@@ -117,7 +117,8 @@ def build_problem(model: VehicleModel, horizon: int, duration: float) -> StepPro
     duration : float
         Length of the closed loop [s] (``duration / 0.2 + 1`` steps).
     """
-    settings = MPCSettings(horizon=horizon)
+    # the variants run with a time budget of one sample time: a step longer than that is a miss
+    settings = MPCSettings(horizon=horizon, deadline_ms=1e3 * MPCSettings().sample_time)
     fallback = tune_pi(model, 80 * KMH, 0.5, 60.0, settings.sample_time, comfort=settings.comfort).settings
     recorder = RecordingController(MPCController(model, reference_settings(settings), fallback))
     run_closed_loop(model, recorder, benchmark_case(duration))

@@ -20,7 +20,7 @@ def export_c_command(args) -> int:
     print(
         f"wrote {len(exported.files)} files to {out}: MPC of {scenario.name} ({s.solver}, N = {s.horizon}, "
         f"Ts = {s.sample_time:g} s, at most {s.rti_iterations if s.solver == 'rti' else s.max_iter} SQP iterations "
-        f"per step, budget {1e3 * s.deadline:g} ms)"
+        f"per step, time budget {f'{s.deadline_ms:g} ms' if s.deadline_ms > 0 else 'none'})"
     )
     if not args.build:
         print(f"build and run the closed-loop example with: make -C {shlex.quote(str(out))} run")

@@ -279,7 +279,7 @@ def _readme_fields(
         "iteration_cap": str(settings.rti_iterations if settings.solver == "rti" else settings.max_iter),
         "qp_max_iter": str(settings.qp_max_iter),
         "line_search": str(settings.line_search_iterations),
-        "deadline_ms": f"{1e3 * settings.deadline:g}",
+        "deadline": f"{settings.deadline_ms:g} ms" if settings.deadline_ms > 0 else "none",
         "soft_rows": str(problem.n_c),
         "duration": f"{case.duration:g}",
         "reference_column": "s_m" if case.ref_by_position else "t_s",

@@ -106,8 +106,9 @@ class MPCSettings:
     """SQP: the largest effort change of a converged step (or a predicted merit decrease below its
     square, relative to ``1 + merit``); IPOPT: its tolerance."""
     deadline_ms: float = 0.0
-    """Time budget of one step [ms] (0: the sample time). A step that runs out of it returns
-    its last accepted iterate or falls back, and is counted as a deadline miss."""
+    """Time budget of one step [ms]; 0: none (the default, so that a simulation's results do not
+    depend on the machine's speed). A step that runs out of it returns its last accepted iterate
+    or falls back, and is counted as a deadline miss."""
 
     def __post_init__(self):
         owner = "MPCSettings"
@@ -138,8 +139,8 @@ class MPCSettings:
 
     @property
     def deadline(self) -> float:
-        """The step's time budget [s]."""
-        return self.deadline_ms * 1e-3 if self.deadline_ms > 0 else self.sample_time
+        """The step's time budget [s] (``inf``: none)."""
+        return self.deadline_ms * 1e-3 if self.deadline_ms > 0 else math.inf
 
 
 def shape_reference(speed: float, reference: np.ndarray, sample_time: float, accel: float, decel: float) -> np.ndarray:
@@ -181,7 +182,7 @@ def step_settings(model: VehicleModel, settings: MPCSettings) -> dict[str, float
         "LINE_SEARCH_ITERATIONS": settings.line_search_iterations,
         "QP_MAX_ITER": settings.qp_max_iter,
         "QP_TOLERANCE": QP_TOLERANCE,
-        "DEADLINE": settings.deadline,
+        "DEADLINE": settings.deadline_ms * 1e-3,  # 0: none
         "GRADE_PREVIEW": int(settings.grade_preview),
         "SPEED_LIMIT": int(settings.speed_limit),
         "SHAPE_REFERENCE": int(settings.shape_reference),
