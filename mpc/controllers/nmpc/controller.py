@@ -37,7 +37,7 @@ from speedmpc.models.checks import (
     require_positive,
 )
 from speedmpc.models.dynamics import VehicleModel
-from speedmpc.mpc.controllers.base import OK, Command, Controller, Fallback, Observation
+from speedmpc.mpc.controllers.base import OK, Command, Controller, Fallback, Observation, split_effort
 from speedmpc.mpc.controllers.nmpc.compiled_step import CompiledStep, StepOutput
 from speedmpc.mpc.controllers.nmpc.problem import APPLIED_STATUSES, NO_LIMIT, SpeedTrackingProblem, Weights
 from speedmpc.mpc.controllers.nmpc.step_library import build_step_library
@@ -141,25 +141,6 @@ class MPCSettings:
     def deadline(self) -> float:
         """The step's time budget [s] (``inf``: none)."""
         return self.deadline_ms * 1e-3 if self.deadline_ms > 0 else math.inf
-
-
-def shape_reference(speed: float, reference: np.ndarray, sample_time: float, accel: float, decel: float) -> np.ndarray:
-    """Rate-limit a previewed reference as the C step does: reachable from ``speed``, braking ahead of drops.
-
-    A backward pass lowers each sample so that later drops are reached with at most
-    ``decel``; a forward pass from the measured speed then limits acceleration to ``accel``
-    and deceleration to ``decel`` per ``sample_time``. (The C step's ``shape_reference`` is the
-    implementation; this is its statement for tests and plots.)
-    """
-    shaped = np.array(reference, dtype=float)
-    if not (np.all(np.isfinite(shaped)) and np.isfinite(speed)):
-        return shaped
-    for k in range(len(shaped) - 2, -1, -1):
-        shaped[k] = min(shaped[k], shaped[k + 1] + decel * sample_time)
-    shaped[0] = speed
-    for k in range(1, len(shaped)):
-        shaped[k] = min(max(shaped[k], shaped[k - 1] - decel * sample_time), shaped[k - 1] + accel * sample_time)
-    return shaped
 
 
 def build_problem(model: VehicleModel, settings: MPCSettings) -> SpeedTrackingProblem:
@@ -276,15 +257,13 @@ class MPCController(Controller):
         deadline_missed = elapsed > self.settings.deadline
         if solved:
             self.plan, self.plan_age = np.clip(efforts, -1.0, 1.0), 0
-            e0 = float(self.plan[0])
             merit = self.problem.merit(self.plan, params)
-            return StepOutput(max(e0, 0.0), max(-e0, 0.0), status, "plan", iterations, 0, deadline_missed, 0,
+            return StepOutput(*split_effort(self.plan[0]), status, "plan", iterations, 0, deadline_missed, 0,
                               math.nan, merit, 0.0, elapsed)
         self.plan_age += 1
         if self.plan is not None and self.plan_age < n:
-            e = float(self.plan[self.plan_age])
-            return StepOutput(max(e, 0.0), max(-e, 0.0), status, "shifted_plan", iterations, 0, deadline_missed, 0,
-                              math.nan, math.nan, 0.0, elapsed)
+            return StepOutput(*split_effort(self.plan[self.plan_age]), status, "shifted_plan", iterations, 0,
+                              deadline_missed, 0, math.nan, math.nan, 0.0, elapsed)
         self.plan = None
         return StepOutput(0.0, 0.0, status, "none", iterations, 0, deadline_missed, 0, math.nan, math.nan, 0.0, elapsed)
 
