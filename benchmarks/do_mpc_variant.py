@@ -4,8 +4,8 @@ The problem is :class:`speedmpc.mpc.controllers.nmpc.problem.SpeedTrackingProble
 :func:`speedmpc.mpc.controllers.nmpc.controller.build_problem`), stated stage-wise as do-mpc
 requires. What is identical: the one-step map (a ``discrete`` do-mpc model whose step is the
 problem's own ``stage`` function), the horizon, the parameter vector of each solve (built by the
-project's C step, :meth:`~speedmpc.mpc.controllers.nmpc.compiled_step.CompiledStep.parameters`,
-on the shift schedule of this variant's previous plan, as the IPOPT reference builds it), every
+project's C step from the observation,
+:meth:`~speedmpc.mpc.controllers.nmpc.compiled_step.CompiledStep.parameters`), every
 cost term and weight, every soft row with its exact L1 (``rho1``) and quadratic (``rho2``)
 weight, and the bounds ``-1 ≤ e ≤ 1``.
 
@@ -50,7 +50,7 @@ import casadi as ca
 import numpy as np
 
 from speedmpc.benchmarks.step_problem import StepProblem, VariantRun, VariantUnavailable
-from speedmpc.mpc.controllers.nmpc.controller import LAUNCH_EFFORT, LAUNCH_SPEED, build_problem, compiled_step
+from speedmpc.mpc.controllers.nmpc.controller import build_problem, compiled_step
 from speedmpc.mpc.controllers.nmpc.problem import JERK_FROM, SpeedTrackingProblem
 
 INSTALL_HINT = "do-mpc is not installed: pip install -e '.[bench]'"
@@ -247,23 +247,15 @@ class DoMPCReplay:
 def replay_do_mpc(problem: StepProblem) -> DoMPCReplay:
     """Replay ``problem`` with do-mpc; the timed part is ``MPC.make_step`` only.
 
-    The shift schedule of each step's parameters is this variant's previous successful plan
-    shifted by one sample (before the first, the effort held; from rest with a higher
-    reference ahead, the controller's launch effort), as the speedmpc IPOPT controller builds
-    it. A failed solve (IPOPT not ``success``) is counted; do-mpc applies its iterate
-    regardless, and that is what is recorded.
+    Each step's parameters are those the project's C step builds from the observation. A failed
+    solve (IPOPT not ``success``) is counted; do-mpc applies its iterate regardless, and that is
+    what is recorded.
     """
     ocp, step = compiled_step(problem.model, dataclasses.replace(problem.settings, solver="sqp"))
     tracker = DoMPCSpeedTracker(ocp)
-    n = ocp.horizon
     times, commands, failed, statuses, plans, parameters = [], [], [], [], [], []
-    plan = None
     for observation in problem.observations:
-        effort_prev = observation.previous[0] - observation.previous[1]
-        guess = np.full(n, effort_prev) if plan is None else np.concatenate([plan[1:], plan[-1:]])
-        params = step.parameters(observation, np.maximum(guess, 0.0))
-        if observation.speed < LAUNCH_SPEED and np.max(params[ocp.layout.slice("v_ref")]) > LAUNCH_SPEED:
-            params = step.parameters(observation, np.full(n, LAUNCH_EFFORT))
+        params = step.parameters(observation)
         e0, success, status, elapsed = tracker.step(params)
         e0 = float(np.clip(e0, -1.0, 1.0))
         times.append(elapsed)
@@ -272,7 +264,6 @@ def replay_do_mpc(problem: StepProblem) -> DoMPCReplay:
         statuses.append(status)
         plans.append(tracker.plan())
         parameters.append(params)
-        plan = plans[-1] if success else None
     variant = VariantRun(np.array(times), np.array(commands), np.array(failed),
                          "do_mpc MPC.make_step only (parameter filling outside the timed part)",
                          status=np.array(statuses))

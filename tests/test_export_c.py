@@ -167,12 +167,11 @@ def test_the_parameter_layout_of_c_and_python_is_one(export, tmp_path):
     assert int(printed[-1]) == layout.size
     observation, _ = export["python"].log[0]
     n = layout.horizon
-    schedule = np.linspace(0.1, 0.2, n)
-    p = _c_step(export).parameters(observation, schedule)
+    p = _c_step(export).parameters(observation)
     blocks = layout.unpack(p)
     assert np.array_equal(blocks["x0"], observation.state[1:3])
     assert blocks["effort_prev"][0] == observation.previous[0] - observation.previous[1]
-    assert np.array_equal(blocks["schedule"], schedule)
+    assert np.all(blocks["schedule"] == max(observation.previous[0], 0.0))
     assert np.array_equal(blocks["grade"], observation.preview.grade[:n])
     assert np.array_equal(layout.pack(**blocks), p)
 

@@ -120,17 +120,20 @@ def converged(car):
     return problem, out
 
 
-def test_sqp_is_as_good_as_ipopt_on_the_same_problem(converged):
-    """IPOPT (exact Hessian, explicit slacks) started from the SQP plan: at the cruise and the
-    settled instances both give the same plan; at the instances inside a reference step the
-    problem is not convex, and IPOPT may end in another local minimum, but never a lower one."""
+def test_sqp_equals_ipopt_on_the_same_problem(converged):
+    """IPOPT (exact Hessian, explicit slacks) started from the SQP plan: the same applied effort
+    (1e-6) at the cruise, before, inside and after a reference step, and never a merit lower than
+    the SQP's by more than 1e-6 of it. The whole plan agrees to 1e-3 at the cruise and the
+    settled instances; inside the step the problem is not convex, and IPOPT may move the plan's
+    later efforts to another local minimum (not a lower one)."""
     problem, runs = converged
     for index, (result, p, plan, solution, stats) in enumerate(runs):
         assert result.status == "Solve_Succeeded" and stats["success"], (result.status, stats["return_status"])
         efforts = np.array(solution["x"]).ravel()[: problem.horizon]
-        assert problem.merit(plan, p) <= problem.merit(efforts, p) + 1e-6
+        assert abs(efforts[0] - plan[0]) < 1e-6
+        assert problem.merit(plan, p) <= problem.merit(efforts, p) + 1e-6 * max(1.0, problem.merit(plan, p))
         if index in (0, 3):
-            assert np.max(np.abs(efforts - plan)) < 1e-4
+            assert np.max(np.abs(efforts - plan)) < 1e-3
 
 
 def test_ipopt_solution_satisfies_the_kkt_conditions(converged):

@@ -112,7 +112,7 @@ class CompiledStep:
         lib.speedmpc_workspace_size.restype = ctypes.c_ulong
         for name in ("speedmpc_step", "speedmpc_prepare", "speedmpc_feedback"):
             getattr(lib, name).argtypes = [ctypes.c_void_p, ctypes.POINTER(_Input), ctypes.POINTER(_Output)]
-        lib.speedmpc_parameters.argtypes = [ctypes.POINTER(_Input), _DOUBLE_P, _DOUBLE_P]
+        lib.speedmpc_parameters.argtypes = [ctypes.POINTER(_Input), _DOUBLE_P]
         lib.speedmpc_evaluate.argtypes = [ctypes.c_void_p, _DOUBLE_P, _DOUBLE_P, _DOUBLE_P, _DOUBLE_P]
         lib.speedmpc_plan.argtypes = [ctypes.c_void_p, _DOUBLE_P]
         lib.speedmpc_last_parameters.argtypes = [ctypes.c_void_p, _DOUBLE_P]
@@ -182,13 +182,11 @@ class CompiledStep:
         self.library.speedmpc_last_parameters(self.workspace, p.ctypes.data_as(_DOUBLE_P))
         return p
 
-    def parameters(self, observation: Observation, schedule: np.ndarray) -> np.ndarray:
+    def parameters(self, observation: Observation) -> np.ndarray:
         """``speedmpc_parameters``: the parameter vector of a step (shaped reference included)."""
         inputs, _keep = self._input(observation)
-        schedule = np.ascontiguousarray(schedule, dtype=float)
         p = np.empty(self.n_parameters)
-        self.library.speedmpc_parameters(ctypes.byref(inputs), schedule.ctypes.data_as(_DOUBLE_P),
-                                         p.ctypes.data_as(_DOUBLE_P))
+        self.library.speedmpc_parameters(ctypes.byref(inputs), p.ctypes.data_as(_DOUBLE_P))
         return p
 
     def evaluate(self, params: np.ndarray, efforts: np.ndarray) -> tuple[float, np.ndarray]:

@@ -242,11 +242,10 @@ class MPCController(Controller):
             guess = np.concatenate([self.plan[1:], self.plan[-1:]])
         else:
             guess = np.full(n, effort_prev)
-        params = self.compiled.parameters(observation, np.maximum(guess, 0.0))
+        params = self.compiled.parameters(observation)
         reference = params[self.problem.layout.slice("v_ref")]
         if x0[0] < LAUNCH_SPEED and np.max(reference) > LAUNCH_SPEED:
             guess = np.full(n, LAUNCH_EFFORT)
-            params = self.compiled.parameters(observation, np.maximum(guess, 0.0))
         solved, status, iterations = False, "invalid_input", 0
         if np.all(np.isfinite(params)) and np.all(np.isfinite(np.array(self.problem.rows(guess, params)))):
             efforts, stats = self.problem.solve_reference(self.reference, params, guess)

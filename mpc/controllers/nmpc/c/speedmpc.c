@@ -13,7 +13,8 @@
 enum { N = SPEEDMPC_HORIZON, NY_V = SPEEDMPC_HORIZON + 1, NY_E = 2 * SPEEDMPC_HORIZON + 1 };
 
 static const char *const status_names[SPEEDMPC_N_STATUSES] = SPEEDMPC_STATUS_NAMES;
-static int row_length_c[SPEEDMPC_N_C], row_length_r[SPEEDMPC_N_R];
+static int row_first_c[SPEEDMPC_N_C], row_length_c[SPEEDMPC_N_C], row_first_r[SPEEDMPC_N_R],
+    row_length_r[SPEEDMPC_N_R];
 
 const char *speedmpc_status_name(int status) {
     return status >= 0 && status < SPEEDMPC_N_STATUSES ? status_names[status] : "unknown";
@@ -28,24 +29,47 @@ int speedmpc_plan(const speedmpc_workspace *ws, double *efforts) {
 
 unsigned long speedmpc_workspace_size(void) { return (unsigned long)sizeof(speedmpc_workspace); }
 
-/* Columns of the efforts a row of a linear map in y can depend on: the speeds v_k depend on e_0 .. e_{k-1}. */
-static void row_lengths(const int *row_start, const int *column, int rows, int *length) {
+/* The range [first, length) of the efforts a row of a linear map in y can depend on: the speeds
+ * v_k depend on e_0 .. e_{k-1}, an effort e_j on itself. */
+static void row_extents(const int *row_start, const int *column, int rows, int *first, int *length) {
     for (int i = 0; i < rows; ++i) {
-        int longest = 0;
+        int lowest = N, longest = 0;
         for (int k = row_start[i]; k < row_start[i + 1]; ++k) {
             const int col = column[k];
-            const int reach = col < NY_V ? col : (col < NY_E ? col - NY_V + 1 : 0);
-            if (reach > longest) longest = reach;
+            if (col < NY_V) {
+                if (col > 0) lowest = 0;
+                if (col > longest) longest = col;
+            } else if (col < NY_E) {
+                if (col - NY_V < lowest) lowest = col - NY_V;
+                if (col - NY_V + 1 > longest) longest = col - NY_V + 1;
+            }
         }
+        first[i] = lowest < longest ? lowest : 0;
         length[i] = longest;
     }
 }
 
+/* 1 where soft row i is the negative of row i-1 in y (same columns, values negated). */
+static int mirrors_previous(int i) {
+    if (i == 0) return 0;
+    const int *start = speedmpc_c_row_start;
+    const int length = start[i + 1] - start[i];
+    if (length != start[i] - start[i - 1]) return 0;
+    for (int k = 0; k < length; ++k) {
+        const int a = start[i - 1] + k, b = start[i] + k;
+        if (speedmpc_c_column[a] != speedmpc_c_column[b] || speedmpc_c_value[a] != -speedmpc_c_value[b]) return 0;
+    }
+    return 1;
+}
+
 int speedmpc_init(speedmpc_workspace *ws) {
     memset(ws, 0, sizeof *ws);
-    row_lengths(speedmpc_c_row_start, speedmpc_c_column, SPEEDMPC_N_C, row_length_c);
-    row_lengths(speedmpc_r_row_start, speedmpc_r_column, SPEEDMPC_N_R, row_length_r);
+    row_extents(speedmpc_c_row_start, speedmpc_c_column, SPEEDMPC_N_C, row_first_c, row_length_c);
+    row_extents(speedmpc_r_row_start, speedmpc_r_column, SPEEDMPC_N_R, row_first_r, row_length_r);
+    memcpy(ws->qp.row_first, row_first_c, sizeof row_first_c);
     memcpy(ws->qp.row_length, row_length_c, sizeof row_length_c);
+    /* a mirror's own mirror would chain the merged products: only pairs are merged */
+    for (int i = 0; i < SPEEDMPC_N_C; ++i) ws->qp.mirror[i] = mirrors_previous(i) && !(i > 0 && ws->qp.mirror[i - 1]);
     ws->qp.rho1 = speedmpc_rho1;
     ws->qp.rho2 = speedmpc_rho2;
     ws->initialised = 1;
@@ -81,17 +105,20 @@ static void shape_reference(double speed, double *ref) {
     }
 }
 
-void speedmpc_parameters(const speedmpc_input *in, const double *schedule, double *p) {
+void speedmpc_parameters(const speedmpc_input *in, double *p) {
     double *ref = p + SPEEDMPC_P_V_REF, *limit = p + SPEEDMPC_P_V_LIM;
     p[SPEEDMPC_P_X0] = in->speed;
     p[SPEEDMPC_P_X0 + 1] = in->load;
     p[SPEEDMPC_P_EFFORT_PREV] = in->previous_throttle - in->previous_brake;
     p[SPEEDMPC_P_PAYLOAD] = in->payload;
     p[SPEEDMPC_P_GEAR] = (double)in->gear;
+    /* the shift speeds of the whole plan at the throttle applied last: the parameters are a function
+     * of the measurement alone, so that every solver of the step solves the same problem */
+    const double schedule = in->previous_throttle > 0.0 ? in->previous_throttle : 0.0;
     for (int k = 0; k < N; ++k) {
         p[SPEEDMPC_P_GRADE + k] = SPEEDMPC_GRADE_PREVIEW ? in->grade[k] : in->grade[0];
         p[SPEEDMPC_P_WIND + k] = in->headwind[k];
-        p[SPEEDMPC_P_SCHEDULE + k] = schedule[k];
+        p[SPEEDMPC_P_SCHEDULE + k] = schedule;
     }
     for (int k = 0; k <= N; ++k) {
         const double given = in->speed_limit ? in->speed_limit[k] : INFINITY;
@@ -233,10 +260,10 @@ static int linearise(speedmpc_workspace *ws) {
         const double *row = ws->jr + (size_t)i * N;
         const double ri = ws->r[i];
         sum += ri * ri;
-        for (int a = 0; a < row_length_r[i]; ++a) {
+        for (int a = row_first_r[i]; a < row_length_r[i]; ++a) {
             const double scaled = 2.0 * row[a];
             ws->qp.g[a] += scaled * ri;
-            for (int b = 0; b <= a; ++b) H[(size_t)a * N + b] += scaled * row[b];
+            for (int b = row_first_r[i]; b <= a; ++b) H[(size_t)a * N + b] += scaled * row[b];
         }
     }
     for (int a = 0; a < N; ++a) {
@@ -292,14 +319,12 @@ static int line_search(speedmpc_workspace *ws, speedmpc_output *out) {
     return 0;
 }
 
-/* The effort guess and the shift schedule of a step, then the parameters at state x0. */
+/* The parameters of a step at state x0, and its effort guess. */
 static void start(speedmpc_workspace *ws, const speedmpc_input *in, const double x0[2]) {
     speedmpc_input at = *in;
-    double schedule[N];
     at.speed = x0[0];
     at.load = x0[1];
-    for (int k = 0; k < N; ++k) schedule[k] = 0.0;
-    speedmpc_parameters(&at, schedule, ws->p);
+    speedmpc_parameters(&at, ws->p);
     double highest = ws->p[SPEEDMPC_P_V_REF];
     for (int k = 1; k <= N; ++k)
         if (ws->p[SPEEDMPC_P_V_REF + k] > highest) highest = ws->p[SPEEDMPC_P_V_REF + k];
@@ -309,7 +334,6 @@ static void start(speedmpc_workspace *ws, const speedmpc_input *in, const double
         if (launch) ws->e[k] = SPEEDMPC_LAUNCH_EFFORT;
         else if (ws->has_plan) ws->e[k] = ws->plan[k + 1 < N ? k + 1 : N - 1];
         else ws->e[k] = ws->p[SPEEDMPC_P_EFFORT_PREV];
-        ws->p[SPEEDMPC_P_SCHEDULE + k] = ws->e[k] > 0.0 ? ws->e[k] : 0.0;
     }
 }
 
@@ -430,7 +454,7 @@ int speedmpc_feedback(speedmpc_workspace *ws, const speedmpc_input *in, speedmpc
         memset(ws->dg, 0, sizeof ws->dg);
         for (int i = 0; i < SPEEDMPC_N_R; ++i) {
             const double *row = ws->jr + (size_t)i * N;
-            for (int a = 0; a < row_length_r[i]; ++a) ws->dg[a] += 2.0 * row[a] * moved[i];
+            for (int a = row_first_r[i]; a < row_length_r[i]; ++a) ws->dg[a] += 2.0 * row[a] * moved[i];
         }
         for (int i = 0; i < SPEEDMPC_N_C; ++i) ws->dc[i] = ws->jc_x0[2 * i] * dx[0] + ws->jc_x0[2 * i + 1] * dx[1];
         /* the prepared plan moves by the QP solution's first-order change for the measured state */

@@ -103,9 +103,8 @@ int speedmpc_prepare(speedmpc_workspace *ws, const speedmpc_input *in, speedmpc_
 /* RTI feedback: the command for the measured state in->speed, in->load. */
 int speedmpc_feedback(speedmpc_workspace *ws, const speedmpc_input *in, speedmpc_output *out);
 
-/* The parameter vector of a step from its input and the throttle the shift speeds are taken at
- * over the horizon (SPEEDMPC_HORIZON values), written to p (SPEEDMPC_N_P values). */
-void speedmpc_parameters(const speedmpc_input *in, const double *schedule, double *p);
+/* The parameter vector of a step from its input alone, written to p (SPEEDMPC_N_P values). */
+void speedmpc_parameters(const speedmpc_input *in, double *p);
 
 /* Evaluate the plan's merit function and predicted speeds (SPEEDMPC_HORIZON + 1) for efforts e at
  * parameters p; returns 0, or 1 if the rollout failed. */

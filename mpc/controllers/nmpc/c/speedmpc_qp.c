@@ -17,23 +17,33 @@ double speedmpc_qp_clock(void) {
     return (double)now.tv_sec + 1e-9 * (double)now.tv_nsec;
 }
 
-/* y = A x over the rows' leading columns */
+/* y = A x over the rows' nonzero ranges */
 static void rows_times(const speedmpc_qp_data *qp, const double *x, double *y) {
     for (int i = 0; i < M; ++i) {
+        if (qp->mirror[i]) {
+            y[i] = -y[i - 1];
+            continue;
+        }
         const double *a = qp->A + (long)i * N;
         double sum = 0.0;
-        for (int j = 0; j < qp->row_length[i]; ++j) sum += a[j] * x[j];
+        for (int j = qp->row_first[i]; j < qp->row_length[i]; ++j) sum += a[j] * x[j];
         y[i] = sum;
     }
+}
+
+/* The weight of row i's products in a sum over rows: y_i, less y_{i+1} if row i+1 mirrors it. */
+static double merged(const speedmpc_qp_data *qp, const double *y, int i) {
+    return i + 1 < M && qp->mirror[i + 1] ? y[i] - y[i + 1] : y[i];
 }
 
 /* x += A' y */
 static void add_rows_transposed(const speedmpc_qp_data *qp, const double *y, double *x) {
     for (int i = 0; i < M; ++i) {
+        if (qp->mirror[i]) continue;
         const double *a = qp->A + (long)i * N;
-        const double yi = y[i];
+        const double yi = merged(qp, y, i);
         if (yi == 0.0) continue;
-        for (int j = 0; j < qp->row_length[i]; ++j) x[j] += a[j] * yi;
+        for (int j = qp->row_first[i]; j < qp->row_length[i]; ++j) x[j] += a[j] * yi;
     }
 }
 
@@ -85,12 +95,15 @@ static int factor(speedmpc_qp_workspace *ws, const speedmpc_qp_data *qp) {
     for (int a = 0; a < N; ++a)
         for (int b = 0; b <= a; ++b) ws->L[(long)a * N + b] = qp->H[(long)a * N + b];
     for (int i = 0; i < M; ++i) {
+        if (qp->mirror[i]) continue;
         const double *row = qp->A + (long)i * N;
-        const double weight = ws->w_reduced[i];
-        for (int a = 0; a < qp->row_length[i]; ++a) {
+        /* a mirrored row adds the same a a' with its own weight */
+        const double weight = ws->w_reduced[i] + (i + 1 < M && qp->mirror[i + 1] ? ws->w_reduced[i + 1] : 0.0);
+        const int first = qp->row_first[i];
+        for (int a = first; a < qp->row_length[i]; ++a) {
             const double scaled = weight * row[a];
             double *target = ws->L + (long)a * N;
-            for (int b = 0; b <= a; ++b) target[b] += scaled * row[b];
+            for (int b = first; b <= a; ++b) target[b] += scaled * row[b];
         }
     }
     for (int j = 0; j < N; ++j) ws->L[(long)j * N + j] += ws->zl[j] / ws->tl[j] + ws->zu[j] / ws->tu[j];

@@ -6,7 +6,9 @@
  *
  * with n variables d and m soft rows. The slacks s are eliminated from every Newton system, so
  * each iteration factors one n x n matrix H + A' W A + D (Cholesky). Rows are stored densely
- * (row-major) with, per row, the number of leading columns that may be nonzero.
+ * (row-major) with, per row, the range of columns that may be nonzero; a row flagged as the
+ * mirror of the row before it (a_i = -a_{i-1}, e.g. the upper and lower bound of one quantity)
+ * shares that row's products.
  * All memory is the caller's (speedmpc_qp_workspace); no call allocates.
  */
 #ifndef SPEEDMPC_QP_H
@@ -29,7 +31,9 @@ typedef struct {
     double H[SPEEDMPC_QP_N * SPEEDMPC_QP_N]; /* symmetric, row-major (both triangles) */
     double g[SPEEDMPC_QP_N];
     double A[SPEEDMPC_QP_M * SPEEDMPC_QP_N]; /* row-major */
+    int row_first[SPEEDMPC_QP_M];            /* columns < row_first[i] of row i are zero */
     int row_length[SPEEDMPC_QP_M];           /* columns >= row_length[i] of row i are zero */
+    int mirror[SPEEDMPC_QP_M];               /* 1: row i is -(row i-1), its other fields unused */
     double c[SPEEDMPC_QP_M];
     const double *rho1, *rho2;               /* per row, >= 0 */
     double lb[SPEEDMPC_QP_N], ub[SPEEDMPC_QP_N];
