@@ -11,7 +11,8 @@ where ``y = [v_0 .. v_N, e_0 .. e_{N-1}, p]`` holds the predicted speeds, the ef
 parameters ``p`` (:data:`PARAMETER_BLOCKS`). The speeds come from the rollout of the states
 ``x = [v, load]`` from the measured ``x_0`` through :attr:`SpeedTrackingProblem.stage` (``M``
 RK4 steps of the model's smooth-gear prediction, anchored at the engaged gear, shift speeds at
-the previous plan's throttle). Every residual ``r`` and every soft row ``c`` is *linear* in
+the throttle applied last, so that ``p`` follows from the measurement alone and every solver of a
+step solves the same problem). Every residual ``r`` and every soft row ``c`` is *linear* in
 ``y`` (the nonlinearity is the rollout alone), so they are stored as constant sparse matrices
 that the C step applies to the rollout and its sensitivities:
 
@@ -64,7 +65,7 @@ PARAMETER_BLOCKS = (
     Block("grade", "N", "grade angle over each interval [rad]"),
     Block("wind", "N", "headwind over each interval [m/s]"),
     Block("v_lim", "N + 1", "speed limit at t + k Ts [m/s] (1000: none)"),
-    Block("schedule", "N", "throttle at which the shift speeds of each interval are taken [-]"),
+    Block("schedule", "N", "throttle at which the shift speeds of each interval are taken (the last applied) [-]"),
 )
 """The parameter vector ``p`` of one step, in order."""
 
