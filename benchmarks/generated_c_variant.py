@@ -23,7 +23,7 @@ from speedmpc.benchmarks.step_problem import StepProblem, VariantRun, VariantUna
 from speedmpc.models.simulate import Profile
 from speedmpc.mpc.codegen.binding import build_export, replay_in_c
 from speedmpc.mpc.codegen.export import export_controller
-from speedmpc.mpc.controllers.nmpc.problem import APPLIED_STATUSES
+from speedmpc.mpc.controllers.nmpc.interface import APPLIED_STATUSES
 from speedmpc.scenarios.case import DrivingCase
 
 
@@ -31,7 +31,7 @@ def run_generated_c(problem: StepProblem, solver: str) -> VariantRun:
     """Export, build and replay ``problem`` in C with ``solver`` (``"sqp"`` or ``"rti"``).
 
     A step failed unless its command is the plan's with an applied status
-    (:data:`~speedmpc.mpc.controllers.nmpc.problem.APPLIED_STATUSES`), as in the Python controller;
+    (:data:`~speedmpc.mpc.controllers.nmpc.interface.APPLIED_STATUSES`), as in the Python controller;
     its fallback is ``""`` (the plan), ``"shifted_plan"`` or ``"none"``.
 
     Raises

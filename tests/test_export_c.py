@@ -8,6 +8,7 @@ The exported plant is checked against the Python closed loop's states at every s
 from __future__ import annotations
 
 import csv
+import ctypes
 import math
 import subprocess
 
@@ -18,9 +19,11 @@ from speedmpc.models import build_vehicle
 from speedmpc.mpc.codegen.binding import ExportedPlant, build_export, replay_in_c
 from speedmpc.mpc.codegen.export import export_c
 from speedmpc.mpc.controllers.base import Observation
+from speedmpc.mpc.controllers.nmpc import compiled_step as compiled_step_module
 from speedmpc.mpc.controllers.nmpc import controller as nmpc
 from speedmpc.mpc.controllers.nmpc.compiled_step import CompiledStep
-from speedmpc.mpc.controllers.nmpc.problem import PARAMETER_BLOCKS, STATUS_NAMES
+from speedmpc.mpc.controllers.nmpc.interface import INPUT_FIELDS, OUTPUT_FIELDS, SOURCE_NAMES, STATUS_NAMES
+from speedmpc.mpc.controllers.nmpc.problem import PARAMETER_BLOCKS
 from speedmpc.mpc.controllers.registry import mpc_settings
 from speedmpc.mpc.simulation.closed_loop import PLANT_DT, initial_state, run_closed_loop
 from speedmpc.scenarios.case import DrivingCase, Preview
@@ -146,6 +149,30 @@ def test_iterations_never_exceed_the_cap(export):
 def test_no_command_drives_against_the_brakes(export):
     series = export["result"].series
     assert not np.any((series["throttle"] > 0) & (series["brake"] > 0))
+
+
+def test_the_c_records_and_the_python_binding_are_laid_out_alike(export, tmp_path):
+    """speedmpc_input and speedmpc_output, compiled from the export's headers, have the size and
+    the field offsets of the binding's ctypes structures, and the enums the codes of the tables."""
+    directory = export["exported"].directory
+    program = tmp_path / "records.c"
+    lines = ["#include <stddef.h>", "#include <stdio.h>", '#include "speedmpc.h"', "int main(void) {"]
+    for record, fields in (("speedmpc_input", INPUT_FIELDS), ("speedmpc_output", OUTPUT_FIELDS)):
+        lines.append(f'    printf("{record} size %zu\\n", sizeof({record}));')
+        lines += [f'    printf("{record} {f.name} %zu\\n", offsetof({record}, {f.name}));' for f in fields]
+    lines += ['    printf("status Deadline_Reached %d\\n", (int)SPEEDMPC_DEADLINE_REACHED);',
+              '    printf("source none %d\\n", (int)SPEEDMPC_NO_COMMAND);', "    return 0;", "}"]
+    program.write_text("\n".join(lines) + "\n")
+    subprocess.run(["gcc", f"-I{directory}", str(program), "-o", str(tmp_path / "records")], check=True)
+    printed = subprocess.run([str(tmp_path / "records")], capture_output=True, text=True, check=True).stdout
+    table = {(a, b): int(c) for a, b, c in (line.split() for line in printed.splitlines())}
+    for record, structure in (("speedmpc_input", compiled_step_module._Input),
+                              ("speedmpc_output", compiled_step_module._Output)):
+        assert table[(record, "size")] == ctypes.sizeof(structure)
+        for name, _ in structure._fields_:
+            assert table[(record, name)] == getattr(structure, name).offset, (record, name)
+    assert table[("status", "Deadline_Reached")] == STATUS_NAMES.index("Deadline_Reached")
+    assert table[("source", "none")] == SOURCE_NAMES.index("none")
 
 
 def test_the_parameter_layout_of_c_and_python_is_one(export, tmp_path):

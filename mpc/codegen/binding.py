@@ -16,8 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from speedmpc.models.errors import SpeedmpcError
-from speedmpc.mpc.controllers.nmpc.compiled_step import SOURCES
-from speedmpc.mpc.controllers.nmpc.problem import STATUS_NAMES
+from speedmpc.mpc.controllers.nmpc.interface import SOURCE_NAMES, STATUS_NAMES
 
 _DOUBLE_P = ctypes.POINTER(ctypes.c_double)
 
@@ -111,7 +110,7 @@ def replay_in_c(directory: str | Path, observations, horizon: int) -> dict[str, 
         "throttle": table["throttle"],
         "brake": table["brake"],
         "status": np.array([STATUS_NAMES[int(code)] for code in table["status"]]),
-        "source": np.array([SOURCES[int(code)] for code in table["source"]]),
+        "source": np.array([SOURCE_NAMES[int(code)] for code in table["source"]]),
         "iterations": table["iterations"].astype(int),
         "deadline_missed": table["deadline_missed"].astype(bool),
         "step_time": table["step_time_us"] * 1e-6,

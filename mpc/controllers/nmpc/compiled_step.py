@@ -15,44 +15,17 @@ import numpy as np
 
 from speedmpc.models.errors import SpeedmpcError
 from speedmpc.mpc.controllers.base import Observation
-from speedmpc.mpc.controllers.nmpc.problem import STATUS_NAMES
-
-SOURCES = ("plan", "shifted_plan", "none")
-"""Command sources of the C step (``enum speedmpc_source``), in code order."""
+from speedmpc.mpc.controllers.nmpc.interface import (
+    INPUT_FIELDS,
+    OUTPUT_FIELDS,
+    SOURCE_NAMES,
+    STATUS_NAMES,
+    ctypes_structure,
+)
 
 _DOUBLE_P = ctypes.POINTER(ctypes.c_double)
-
-
-class _Input(ctypes.Structure):
-    _fields_ = [
-        ("speed", ctypes.c_double),
-        ("load", ctypes.c_double),
-        ("previous_throttle", ctypes.c_double),
-        ("previous_brake", ctypes.c_double),
-        ("payload", ctypes.c_double),
-        ("gear", ctypes.c_int),
-        ("speed_ref", _DOUBLE_P),
-        ("grade", _DOUBLE_P),
-        ("headwind", _DOUBLE_P),
-        ("speed_limit", _DOUBLE_P),
-    ]
-
-
-class _Output(ctypes.Structure):
-    _fields_ = [
-        ("throttle", ctypes.c_double),
-        ("brake", ctypes.c_double),
-        ("status", ctypes.c_int),
-        ("source", ctypes.c_int),
-        ("iterations", ctypes.c_int),
-        ("qp_iterations", ctypes.c_int),
-        ("deadline_missed", ctypes.c_int),
-        ("line_search_failures", ctypes.c_int),
-        ("step_norm", ctypes.c_double),
-        ("merit", ctypes.c_double),
-        ("prepare_time", ctypes.c_double),
-        ("feedback_time", ctypes.c_double),
-    ]
+_Input = ctypes_structure("speedmpc_input", INPUT_FIELDS)
+_Output = ctypes_structure("speedmpc_output", OUTPUT_FIELDS)
 
 
 @dataclass(frozen=True)
@@ -64,7 +37,7 @@ class StepOutput:
     throttle, brake : float
         The command (never both positive).
     status : str
-        A name of :data:`speedmpc.mpc.controllers.nmpc.problem.STATUSES`.
+        A name of :data:`speedmpc.mpc.controllers.nmpc.interface.STATUSES`.
     source : str
         ``plan``, ``shifted_plan`` or ``none`` (no command: the caller's fallback).
     iterations, qp_iterations : int
@@ -149,7 +122,7 @@ class CompiledStep:
 
     def _output_of(self, out: _Output) -> StepOutput:
         status = STATUS_NAMES[out.status] if 0 <= out.status < len(STATUS_NAMES) else f"status {out.status}"
-        return StepOutput(out.throttle, out.brake, status, SOURCES[out.source], out.iterations, out.qp_iterations,
+        return StepOutput(out.throttle, out.brake, status, SOURCE_NAMES[out.source], out.iterations, out.qp_iterations,
                           bool(out.deadline_missed), out.line_search_failures, out.step_norm, out.merit,
                           out.prepare_time, out.feedback_time)
 

@@ -39,7 +39,8 @@ from speedmpc.models.checks import (
 from speedmpc.models.dynamics import VehicleModel
 from speedmpc.mpc.controllers.base import OK, Command, Controller, Fallback, Observation, split_effort
 from speedmpc.mpc.controllers.nmpc.compiled_step import CompiledStep, StepOutput
-from speedmpc.mpc.controllers.nmpc.problem import APPLIED_STATUSES, NO_LIMIT, SpeedTrackingProblem, Weights
+from speedmpc.mpc.controllers.nmpc.interface import APPLIED_STATUSES
+from speedmpc.mpc.controllers.nmpc.problem import NO_LIMIT, SpeedTrackingProblem, Weights
 from speedmpc.mpc.controllers.nmpc.step_library import build_step_library
 from speedmpc.mpc.controllers.pi.controller import PIController, PISettings
 from speedmpc.scenarios.case import ComfortLimits

@@ -45,27 +45,28 @@ from speedmpc.models.dynamics import VehicleModel
 
 @dataclass(frozen=True)
 class Block:
-    """A named part of a vector: its name, its length as a function of N, and what it holds."""
+    """A named part of a vector: its name, its length ``per_interval N + extra``, and what it holds."""
 
     name: str
-    length: str
+    per_interval: int
+    extra: int
     doc: str
 
     def size(self, horizon: int) -> int:
         """The block's length for a horizon ``N``."""
-        return int(eval(self.length, {"N": horizon}))  # noqa: S307 - the lengths are the constants below
+        return self.per_interval * horizon + self.extra
 
 
 PARAMETER_BLOCKS = (
-    Block("x0", "2", "state at which the plan starts: speed [m/s], engine load [-]"),
-    Block("effort_prev", "1", "effort applied over the last sample [-]"),
-    Block("payload", "1", "payload [kg]"),
-    Block("gear", "1", "engaged gear"),
-    Block("v_ref", "N + 1", "shaped reference speed at t + k Ts [m/s]"),
-    Block("grade", "N", "grade angle over each interval [rad]"),
-    Block("wind", "N", "headwind over each interval [m/s]"),
-    Block("v_lim", "N + 1", "speed limit at t + k Ts [m/s] (1000: none)"),
-    Block("schedule", "N", "throttle at which the shift speeds of each interval are taken (the last applied) [-]"),
+    Block("x0", 0, 2, "state at which the plan starts: speed [m/s], engine load [-]"),
+    Block("effort_prev", 0, 1, "effort applied over the last sample [-]"),
+    Block("payload", 0, 1, "payload [kg]"),
+    Block("gear", 0, 1, "engaged gear"),
+    Block("v_ref", 1, 1, "shaped reference speed at t + k Ts [m/s]"),
+    Block("grade", 1, 0, "grade angle over each interval [rad]"),
+    Block("wind", 1, 0, "headwind over each interval [m/s]"),
+    Block("v_lim", 1, 1, "speed limit at t + k Ts [m/s] (1000: none)"),
+    Block("schedule", 1, 0, "throttle at which the shift speeds of each interval are taken (the last applied) [-]"),
 )
 """The parameter vector ``p`` of one step, in order."""
 
@@ -127,43 +128,6 @@ class ParameterLayout:
             lines.append(f"#define SPEEDMPC_P_{key} {self.offsets[block.name]}  /* {block.doc} */")
             lines.append(f"#define SPEEDMPC_P_{key}_SIZE {self.sizes[block.name]}")
         return lines
-
-
-@dataclass(frozen=True)
-class Status:
-    """One outcome of the C step."""
-
-    name: str
-    doc: str
-
-
-STATUSES = (
-    Status("Solve_Succeeded", "converged: the step's infinity norm below the tolerance"),
-    Status("Iteration_Done", "rti: the real-time iteration's command (prepared plan plus feedback)"),
-    Status("Maximum_Iterations_Exceeded", "sqp: iteration cap reached; the last iterate is applied, flagged"),
-    Status("Deadline_Reached", "the time budget ran out; the last accepted iterate is applied if there is one"),
-    Status("invalid_input", "a non-finite or out-of-range input; nothing was solved"),
-    Status("Non_Finite_Iterate", "the rollout or the QP became NaN or infinite"),
-    Status("QP_Failed", "the QP solver did not converge within its iteration cap"),
-    Status("not_initialised", "speedmpc_init (or speedmpc_prepare before speedmpc_feedback) was not called"),
-)
-"""The C step's statuses, in the order of their codes: the one definition of their names."""
-STATUS_NAMES = tuple(s.name for s in STATUSES)
-APPLIED_STATUSES = ("Solve_Succeeded", "Iteration_Done")
-"""Statuses of a step whose plan is the primary law's command; a plan applied with another status
-(the capped or late iterate) keeps that status, so that the caller counts it."""
-
-
-def c_status_enum() -> str:
-    """The C ``enum speedmpc_status`` and the status-name table, from :data:`STATUSES`."""
-    lines = ["enum speedmpc_status {"]
-    for code, status in enumerate(STATUSES):
-        lines.append(f"    SPEEDMPC_{status.name.upper()} = {code},  /* {status.doc} */")
-    lines.append("};")
-    names = ", ".join(f'"{s.name}"' for s in STATUSES)
-    lines.append(f"#define SPEEDMPC_STATUS_NAMES {{{names}}}")
-    lines.append(f"#define SPEEDMPC_N_STATUSES {len(STATUSES)}")
-    return "\n".join(lines)
 
 
 @dataclass(frozen=True)

@@ -2,9 +2,10 @@
 
 :func:`write_step_sources` writes the step's sources into a folder: the fixed sources of the
 step and its QP solver (``c/``, shipped with the package), the generated stage functions
-(``speedmpc_stage.c/.h``) and the problem's sizes, layout, settings, statuses and linear
-maps (``speedmpc_problem.h/.c``), all emitted from
-:class:`speedmpc.mpc.controllers.nmpc.problem.SpeedTrackingProblem`. :func:`build_step_library`
+(``speedmpc_stage.c/.h``) and the problem's sizes, layout, settings and linear maps with the
+step's interface (``speedmpc_problem.h/.c``), all emitted from
+:class:`speedmpc.mpc.controllers.nmpc.problem.SpeedTrackingProblem` and
+:mod:`speedmpc.mpc.controllers.nmpc.interface`. :func:`build_step_library`
 compiles them into a shared library kept in the compile cache of
 :mod:`speedmpc.models.compiled`, named by a hash of the sources, so a problem is compiled once
 per machine. The export (:mod:`speedmpc.mpc.codegen.export`) ships the same sources.
@@ -24,7 +25,8 @@ import numpy as np
 
 from speedmpc.models.compiled import c_compiler, cache_folder
 from speedmpc.models.errors import CompileError
-from speedmpc.mpc.controllers.nmpc.problem import SpeedTrackingProblem, c_status_enum
+from speedmpc.mpc.controllers.nmpc.interface import c_declarations
+from speedmpc.mpc.controllers.nmpc.problem import SpeedTrackingProblem
 
 STEP_SOURCES = ("speedmpc.h", "speedmpc.c", "speedmpc_qp.h", "speedmpc_qp.c")
 """Fixed sources of the step, copied into every build and export."""
@@ -87,7 +89,8 @@ def write_step_sources(problem: SpeedTrackingProblem, settings: dict[str, float 
 
     defines = {**settings, **_work_sizes(functions)}
     lines = [
-        "/* speedmpc step: the problem's sizes, parameter layout, settings and statuses (generated). */",
+        "/* speedmpc step: the problem's sizes, parameter layout and settings, the step's statuses,",
+        " * command sources and input and output records (generated). */",
         "#ifndef SPEEDMPC_PROBLEM_H",
         "#define SPEEDMPC_PROBLEM_H",
         "",
@@ -98,7 +101,7 @@ def write_step_sources(problem: SpeedTrackingProblem, settings: dict[str, float 
     ]
     lines += c_defines(defines)
     data = problem.c_data()
-    lines += ["", c_status_enum(), "", "/* linear maps of the residuals and soft rows in y = [v, e, p]; weights */"]
+    lines += ["", c_declarations(), "", "/* linear maps of the residuals and soft rows in y = [v, e, p]; weights */"]
     for name, (kind, values) in data.items():
         lines.append(f"extern const {kind} {name}[{max(len(values), 1)}];")
     lines += ["", "#endif", ""]

@@ -24,42 +24,8 @@
 extern "C" {
 #endif
 
-/* Where the returned command comes from (speedmpc_output.source). */
-enum speedmpc_source {
-    SPEEDMPC_FROM_PLAN = 0,         /* this step's plan */
-    SPEEDMPC_FROM_SHIFTED_PLAN = 1, /* the step failed: the previous plan, shifted by the samples since */
-    SPEEDMPC_NO_COMMAND = 2         /* no plan left: throttle and brake are 0, apply your own fallback */
-};
-
-/* What the controller sees at a sample. */
-typedef struct {
-    double speed;               /* measured speed [m/s], >= 0 */
-    double load;                /* engine load state [-], in [0, 1] */
-    double previous_throttle;   /* command applied over the last sample, in [0, 1] */
-    double previous_brake;      /* in [0, 1] */
-    double payload;             /* extra mass [kg], >= 0 */
-    int gear;                   /* engaged gear, 1 .. SPEEDMPC_N_GEARS */
-    const double *speed_ref;    /* reference speed at t + k Ts, k = 0..N: SPEEDMPC_HORIZON + 1 values [m/s] */
-    const double *grade;        /* grade angle over the horizon, k = 0..N-1: SPEEDMPC_HORIZON values [rad] */
-    const double *headwind;     /* headwind over the horizon, k = 0..N-1: SPEEDMPC_HORIZON values [m/s] */
-    const double *speed_limit;  /* speed limit, k = 0..N, or NULL for none [m/s] (used if SPEEDMPC_SPEED_LIMIT) */
-} speedmpc_input;
-
-/* What one step returns. */
-typedef struct {
-    double throttle;         /* command to apply until the next sample, in [0, 1] */
-    double brake;            /* in [0, 1]; throttle and brake are never both positive */
-    int status;              /* enum speedmpc_status */
-    int source;              /* enum speedmpc_source */
-    int iterations;          /* SQP iterations (linearisations) taken */
-    int qp_iterations;       /* interior-point iterations, all QPs of the step */
-    int deadline_missed;     /* 1 if SPEEDMPC_DEADLINE ran out during the step */
-    int line_search_failures; /* iterations whose line search ended without sufficient decrease */
-    double step_norm;        /* infinity norm of the last step of the efforts */
-    double merit;            /* merit function of the returned plan */
-    double prepare_time;     /* [s] speedmpc_prepare (RTI), or 0 */
-    double feedback_time;    /* [s] speedmpc_feedback (RTI), or the whole SQP solve */
-} speedmpc_output;
+/* enum speedmpc_status, enum speedmpc_source, speedmpc_input and speedmpc_output are declared
+ * in the generated speedmpc_problem.h. */
 
 /* Fixed-size controller memory; treat the members as private. */
 typedef struct {
