@@ -35,17 +35,23 @@ from speedmpc.models.errors import SpeedmpcError
 from speedmpc.models.vehicle_file import load_vehicle
 from speedmpc.mpc.atomic import write_text
 
-C_VARIANTS = ("speedmpc_sqp_c", "speedmpc_rti_c")
-"""The exported C step's variants, held to the generated-C goals."""
 GOALS = {
-    "mpc_sqp_rti_vs_do_mpc": 10.0,
-    "mpc_generated_c_vs_do_mpc": 200.0,
-    "mpc_generated_c_p99_over_median": 3.0,
+    "rti_command_difference": 0.01,
+    "rti_vs_do_mpc": 300.0,
+    "rti_p99_over_median": 2.0,
+    "rti_max_over_median": 4.0,
+    "rti_feedback_share": 1.0 / 3.0,
+    "sqp_median_vs_acados_sqp": 0.8,
+    "step_max_share_of_sample_time": 0.1,
     "simulation_vs_scipy": 20.0,
     "batch_vehicle_s_per_wall_s_per_core": 1e5,
 }
-"""Targets: speed-up of the in-process SQP/RTI and of the generated C over do-mpc (the C also with a
-p99 within 3 times its median), of simulation over scipy, batch throughput."""
+"""Targets. The C real-time iteration (``speedmpc_rti_c``): commands within 0.01 of the converged
+C SQP's at every step, a median below acados SQP_RTI's, p99 at most 2x and max at most 4x its own
+median, the feedback phase at most a third of the step, at least 300x do-mpc. The converged C SQP
+(``speedmpc_sqp_c``): median at most 0.8x acados SQP's, p99 and max below acados SQP's, no step at
+the iteration cap. At N = 50 no step of either longer than a tenth of the sample time. Plant
+simulation over scipy at equal accuracy; batch throughput."""
 
 
 @dataclass(frozen=True)
@@ -106,6 +112,7 @@ def run_all(config: BenchConfig, progress=None, variants=None) -> dict:
             "benchmark": f"MPC step, car speed tracking (reference steps), N = {horizon}, Ts = "
             f"{problem.settings.sample_time:g} s, open-loop replay of the {REFERENCE_VARIANT} closed loop",
             "steps": problem.steps,
+            "sample_time_s": problem.settings.sample_time,
             "command_tolerance": COMMAND_TOLERANCE,
             "variants": run_variants(problem, names, say),
         }
@@ -130,27 +137,61 @@ def run_all(config: BenchConfig, progress=None, variants=None) -> dict:
     }
 
 
+def _mpc_goals(key: str, bench: dict) -> list[tuple[str, float | None, bool | None]]:
+    """The step goals of one horizon: ``(goal, figure, met)``, figure and met None where not measured."""
+    variants = bench["variants"]
+    rti, sqp = variants.get("speedmpc_rti_c", {}), variants.get("speedmpc_sqp_c", {})
+    acados_rti, acados_sqp = variants.get("acados_rti", {}), variants.get("acados_sqp", {})
+
+    def ratio(a, b):
+        return None if a is None or b in (None, 0) else a / b
+
+    def below(figure, limit):
+        return None if figure is None or limit is None else figure <= limit
+
+    g = GOALS
+    rti_median, sqp_median = rti.get("median_ms"), sqp.get("median_ms")
+    rows = [
+        (f"{key} speedmpc_rti_c commands within {g['rti_command_difference']:g} of speedmpc_sqp_c at every step",
+         rti.get("max_command_difference_vs_sqp_c"),
+         below(rti.get("max_command_difference_vs_sqp_c"), g["rti_command_difference"])),
+        (f"{key} speedmpc_rti_c median / acados_rti median < 1", ratio(rti_median, acados_rti.get("median_ms")),
+         None if ratio(rti_median, acados_rti.get("median_ms")) is None
+         else ratio(rti_median, acados_rti.get("median_ms")) < 1.0),
+        (f"{key} speedmpc_rti_c p99 / median <= {g['rti_p99_over_median']:g}", ratio(rti.get("p99_ms"), rti_median),
+         below(ratio(rti.get("p99_ms"), rti_median), g["rti_p99_over_median"])),
+        (f"{key} speedmpc_rti_c max / median <= {g['rti_max_over_median']:g}", ratio(rti.get("max_ms"), rti_median),
+         below(ratio(rti.get("max_ms"), rti_median), g["rti_max_over_median"])),
+        (f"{key} speedmpc_rti_c feedback / step median <= 1/3", ratio(rti.get("feedback_median_ms"), rti_median),
+         below(ratio(rti.get("feedback_median_ms"), rti_median), g["rti_feedback_share"])),
+        (f"{key} speedmpc_rti_c >= {g['rti_vs_do_mpc']:g}x do-mpc", rti.get("speedup_vs_do_mpc"),
+         None if rti.get("speedup_vs_do_mpc") is None else rti["speedup_vs_do_mpc"] >= g["rti_vs_do_mpc"]),
+        (f"{key} speedmpc_sqp_c median / acados_sqp median <= {g['sqp_median_vs_acados_sqp']:g}",
+         ratio(sqp_median, acados_sqp.get("median_ms")),
+         below(ratio(sqp_median, acados_sqp.get("median_ms")), g["sqp_median_vs_acados_sqp"])),
+        (f"{key} speedmpc_sqp_c p99 / acados_sqp p99 < 1", ratio(sqp.get("p99_ms"), acados_sqp.get("p99_ms")),
+         None if ratio(sqp.get("p99_ms"), acados_sqp.get("p99_ms")) is None
+         else ratio(sqp.get("p99_ms"), acados_sqp.get("p99_ms")) < 1.0),
+        (f"{key} speedmpc_sqp_c max / acados_sqp max < 1", ratio(sqp.get("max_ms"), acados_sqp.get("max_ms")),
+         None if ratio(sqp.get("max_ms"), acados_sqp.get("max_ms")) is None
+         else ratio(sqp.get("max_ms"), acados_sqp.get("max_ms")) < 1.0),
+        (f"{key} speedmpc_sqp_c steps at the iteration cap = 0", sqp.get("iteration_cap_hits"),
+         None if sqp.get("iteration_cap_hits") is None else sqp["iteration_cap_hits"] == 0),
+    ]
+    if _horizon(key) == "50":
+        limit = g["step_max_share_of_sample_time"] * bench["sample_time_s"] * 1e3
+        for name, row in (("speedmpc_rti_c", rti), ("speedmpc_sqp_c", sqp)):
+            rows.append((f"{key} {name} max step <= {limit:g} ms (a tenth of the sample time)", row.get("max_ms"),
+                         below(row.get("max_ms"), limit)))
+    return rows
+
+
 def goals(benchmarks: dict) -> list[dict]:
     """Each goal with the measured figure and whether it is met (``None`` when not measured)."""
     rows = []
     for key, bench in benchmarks.items():
         if key.startswith("mpc_step"):
-            for name in ("speedmpc_sqp", "speedmpc_rti"):
-                row = bench["variants"].get(name, {})
-                figure = row.get("speedup_vs_do_mpc")
-                met = None if figure is None else figure >= GOALS["mpc_sqp_rti_vs_do_mpc"] and row["agrees"]
-                rows.append({"goal": f"{key} {name} >= {GOALS['mpc_sqp_rti_vs_do_mpc']:g}x do-mpc (and agrees)",
-                             "figure": figure, "met": met})
-            for name in C_VARIANTS:
-                row = bench["variants"].get(name, {})
-                figure = row.get("speedup_vs_do_mpc")
-                met = None if figure is None else figure >= GOALS["mpc_generated_c_vs_do_mpc"] and row["agrees"]
-                rows.append({"goal": f"{key} {name} >= {GOALS['mpc_generated_c_vs_do_mpc']:g}x do-mpc (and agrees)",
-                             "figure": figure, "met": met})
-                ratio = row["p99_ms"] / row["median_ms"] if _measured(row) else None
-                met = None if ratio is None else ratio <= GOALS["mpc_generated_c_p99_over_median"]
-                rows.append({"goal": f"{key} {name} p99 <= {GOALS['mpc_generated_c_p99_over_median']:g}x its median",
-                             "figure": ratio, "met": met})
+            rows += [{"goal": goal, "figure": figure, "met": met} for goal, figure, met in _mpc_goals(key, bench)]
         elif key.startswith("plant"):
             for name in (variant for variant in bench["variants"] if variant != "scipy"):
                 figure = bench["variants"][name]["speedup_vs_scipy"]
@@ -311,7 +352,7 @@ def _mpc_section(report: dict) -> list[str]:
         "- **speedmpc_sqp**: the compiled C step called from Python (ctypes): Gauss-Newton SQP, the condensed QP "
         "solved by the step's interior-point solver, a backtracking line search on the exact-penalty merit, "
         "iterated until the step's infinity norm is below 1e-6 (at most `max_iter` = 30 iterations; a step at the "
-        "cap is not applied and counts in `cap hits`).",
+        "cap applies its last iterate with the status `Maximum_Iterations_Exceeded` and counts in `cap hits`).",
         "- **speedmpc_rti**: the same step as a real-time iteration: one linearisation and QP (the preparation), "
         "then the feedback for the measured state; it never waits for convergence.",
         "- **speedmpc_sqp_c**, **speedmpc_rti_c**: the same step exported as C (`speedmpc export-c`), built with "
@@ -464,11 +505,13 @@ def _goals_section(report: dict) -> list[str]:
     lines = [
         "## Goals",
         "",
-        f"The targets (`GOALS` in `speedmpc.benchmarks.harness`): the in-process SQP and RTI at least "
-        f"{GOALS['mpc_sqp_rti_vs_do_mpc']:g}x do-mpc's median step with agreeing commands; the exported C SQP and "
-        f"RTI at least "
-        f"{GOALS['mpc_generated_c_vs_do_mpc']:g}x, agreeing, with a p99 within "
-        f"{GOALS['mpc_generated_c_p99_over_median']:g}x its own median; each plant method at least "
+        "The targets (`GOALS` in `speedmpc.benchmarks.harness`): the C real-time iteration within "
+        f"{GOALS['rti_command_difference']:g} of the converged C SQP's commands at every step, faster than acados "
+        f"SQP_RTI at the median, its p99 within {GOALS['rti_p99_over_median']:g}x and its max within "
+        f"{GOALS['rti_max_over_median']:g}x its own median, the feedback phase at most a third of the step, at least "
+        f"{GOALS['rti_vs_do_mpc']:g}x do-mpc; the converged C SQP at most {GOALS['sqp_median_vs_acados_sqp']:g}x "
+        "acados SQP's median, with p99 and max below acados SQP's and no step at the iteration cap; at N = 50 no "
+        "step of either longer than a tenth of the sample time; each plant method at least "
         f"{GOALS['simulation_vs_scipy']:g}x scipy at equal accuracy; the batch at least "
         f"{GOALS['batch_vehicle_s_per_wall_s_per_core']:.0e} vehicle-s per wall-s per core. Whether each is met is "
         "computed from this run's figures.",
@@ -481,14 +524,6 @@ def _goals_section(report: dict) -> list[str]:
         lines.append(f"| {row['goal']} | {_number(row['figure'])} | {met} |")
     met = [row["goal"] for row in report["goals"] if row["met"]]
     lines += ["", f"Met in this run: {'; '.join(met)}." if met else "No goal was met in this run."]
-    target = GOALS["mpc_sqp_rti_vs_do_mpc"]
-    fast_but_off = [f"{name} at N = {_horizon(key)} ({_number(row['speedup_vs_do_mpc'])}x)"
-                    for key, bench in _mpc_benchmarks(report)
-                    for name, row in bench["variants"].items()
-                    if name in ("speedmpc_sqp", "speedmpc_rti") and _measured(row) and not row["agrees"]
-                    and row.get("speedup_vs_do_mpc") is not None and row["speedup_vs_do_mpc"] >= target]
-    if fast_but_off:
-        lines += ["", f"Fast enough but not agreeing with the reference commands: {', '.join(fast_but_off)}."]
     lines.append("")
     return lines
 
