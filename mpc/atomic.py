@@ -18,7 +18,9 @@ import json
 import os
 import re
 import shutil
+import signal
 import tempfile
+import threading
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -30,6 +32,7 @@ STAGING_PREFIX = ".speedmpc-staging."
 """Prefix of the staging folders an output folder may hold while a command writes into it."""
 _TEMPORARY = re.compile(r"\.(?P<name>.+)\.[A-Za-z0-9_]{8}\.tmp")
 _OPEN: list[OutputFolder] = []
+_HELD_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 def _umask() -> int:
@@ -56,24 +59,55 @@ def _mkstemp(path: Path) -> str:
 
 
 @contextmanager
+def _signals_held():
+    """Defer the Python handlers of SIGINT and SIGTERM to the end of the block (in the main thread,
+    the only one that runs them): a signal received meanwhile is raised again when it ends."""
+    held = {signum: signal.getsignal(signum) for signum in _HELD_SIGNALS}
+    held = {signum: handler for signum, handler in held.items() if handler is not None}
+    if threading.current_thread() is not threading.main_thread() or not held:
+        yield
+        return
+    received: list[int] = []
+    for signum in held:
+        signal.signal(signum, lambda signum, frame: received.append(signum))
+    try:
+        yield
+    finally:
+        for signum, handler in held.items():
+            signal.signal(signum, handler)
+        for signum in received:
+            signal.raise_signal(signum)
+
+
+@contextmanager
+def _temporary_file(path: Path):
+    """Yield a new temporary file beside ``path`` (:func:`_mkstemp`); it is removed on leaving
+    unless it was renamed away. The signals that stop a command are held while it is created, so
+    that their exception comes only once its name is known."""
+    tmp = None
+    try:
+        with _signals_held():
+            tmp = _mkstemp(path)
+        yield tmp
+    finally:
+        if tmp is not None and os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+@contextmanager
 def atomic_path(path: str | Path):
     """Yield a temporary path beside ``path``; on success rename it to ``path``.
 
-    On an exception the temporary file is removed and ``path`` is left untouched. A path
-    inside an open :class:`OutputFolder` is entered in its manifest first.
+    On an exception (a signal's included) the temporary file is removed and ``path`` is left
+    untouched. A path inside an open :class:`OutputFolder` is entered in its manifest first.
     """
     path = Path(path)
     for folder in _OPEN:
         folder.record(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _mkstemp(path)
-    try:
+    with _temporary_file(path) as tmp:
         yield Path(tmp)
         os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def write_text(path: str | Path, text: str) -> Path:
@@ -240,7 +274,8 @@ class OutputFolder:
         for folder in reversed(missing):
             folder.mkdir()
             self._created.append(folder)
-        os.unlink(_mkstemp(self.path / MANIFEST))  # can a file be created there?
+        with _temporary_file(self.path / MANIFEST):  # can a file be created there?
+            pass
 
     def _clean(self) -> None:
         for root, dirs, files in os.walk(self.path):
@@ -274,14 +309,9 @@ class OutputFolder:
     def _write_manifest(self, files: set[str]) -> None:
         text = json.dumps({"command": self.command, "files": sorted(files)}, indent=1) + "\n"
         target = self.path / MANIFEST
-        tmp = _mkstemp(target)
-        try:
+        with _temporary_file(target) as tmp:
             Path(tmp).write_text(text, encoding="utf-8")
             os.replace(tmp, target)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
 
     def entry(self, path: str | Path) -> str | None:
         """The manifest entry of ``path`` (relative, ``/``-separated), or ``None`` if it is outside the folder."""

@@ -28,6 +28,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 import tomllib
 from importlib import resources
@@ -415,6 +416,37 @@ def test_a_run_killed_mid_write_leaves_a_folder_the_next_run_accepts(short, tmp_
     assert main(["run", str(short), "--controllers", "pi", "--out", str(out)]) == 0
     assert {p.name for p in out.iterdir()} >= {"pi.csv", "metrics.csv", MANIFEST}
     assert not list(out.glob(".*.tmp"))
+
+
+def test_a_signal_while_the_temporary_file_is_created_leaves_no_file(tmp_path, monkeypatch):
+    """SIGTERM arriving inside the creation of an atomic write's temporary file (here sent by the
+    creation itself) stops the write with the handler's exception once the file's name is known,
+    and the file is removed: nothing half-made remains."""
+    from speedmpc.mpc import atomic
+
+    class Stopped(Exception):
+        pass
+
+    def handler(signum, frame):
+        raise Stopped
+
+    created = []
+    real = tempfile.mkstemp
+
+    def mkstemp(*args, **kwargs):
+        result = real(*args, **kwargs)
+        created.append(result[1])
+        os.kill(os.getpid(), signal.SIGTERM)  # the signal lands while the file exists, before it has a name
+        return result
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    monkeypatch.setattr(atomic.tempfile, "mkstemp", mkstemp)
+    try:
+        with pytest.raises(Stopped):
+            write_text(tmp_path / "metrics.csv", "a\n")
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    assert created and not list(tmp_path.iterdir())
 
 
 # --- sweep stores: damaged records, series and manifests are rerun --------------------------------------------------
@@ -1612,8 +1644,10 @@ def test_a_signal_stops_the_sweep_and_its_workers(tmp_path, signum, to_group, st
     assert process.returncode == status
     line = _error_line(err)
     assert signal.Signals(signum).name in line and "next invocation" in line
+    # every process of the group, the workers and any helper of theirs, is gone within 3 s (a
+    # process still releasing its memory counts as alive until it is gone)
     deadline = time.monotonic() + 3
-    while time.monotonic() < deadline and _alive(workers):
+    while time.monotonic() < deadline and (_alive(workers) or _group(process.pid)):
         time.sleep(0.05)
     assert _alive(workers) == [] and _group(process.pid) == []
     assert not list(out.rglob("*.tmp"))
