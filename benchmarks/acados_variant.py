@@ -28,7 +28,6 @@ from __future__ import annotations
 import dataclasses
 import fcntl
 import json
-import math
 import os
 import pickle
 import shutil
@@ -42,10 +41,17 @@ import numpy as np
 import scipy
 
 from speedmpc.benchmarks.acados_process import OUTPUT_COLUMNS, SQP_MAX_ITER, SQP_TOLERANCE, STATES, AugmentedOCP
-from speedmpc.benchmarks.step_problem import ITERATION_CAP_STATUS, StepProblem, VariantRun, VariantUnavailable
+from speedmpc.benchmarks.step_problem import (
+    ITERATION_CAP_STATUS,
+    StepProblem,
+    VariantRun,
+    VariantUnavailable,
+    ipopt_plan_differences,
+)
 from speedmpc.benchmarks.timing import timing_stats
 from speedmpc.models.compiled import cache_folder
 from speedmpc.mpc.controllers.nmpc.controller import build_problem, compiled_step
+from speedmpc.mpc.controllers.nmpc.problem import ParameterLayout
 
 ACADOS_PACKAGE = "comma-deps-acados"
 """The PyPI package acados is installed from."""
@@ -295,15 +301,9 @@ def reference_agreement(problem: StepProblem, run: AcadosRun, steps) -> dict[int
     IPOPT (:meth:`SpeedTrackingProblem.reference_solver`) solves each step's parameter vector from the previous
     effort held over the horizon; a step where it does not succeed maps to NaN.
     """
-    ocp = build_problem(problem.model, problem.settings)
-    solver = ocp.reference_solver()
-    slot = ocp.layout.slice("effort_prev")
-    differences = {}
-    for step in steps:
-        params = run.parameters[step]
-        efforts, stats = ocp.solve_reference(solver, params, np.full(ocp.horizon, params[slot][0]))
-        differences[int(step)] = float(np.max(np.abs(efforts - run.plans[step]))) if stats["success"] else math.nan
-    return differences
+    slot = ParameterLayout(problem.settings.horizon).slice("effort_prev")
+    return ipopt_plan_differences(problem, run.parameters, run.plans, steps,
+                                  lambda step, params: np.full(problem.settings.horizon, params[slot][0]))
 
 
 def summary(problem: StepProblem, run: AcadosRun, check_steps: int = 5) -> dict:

@@ -49,9 +49,9 @@ import warnings
 import casadi as ca
 import numpy as np
 
-from speedmpc.benchmarks.step_problem import StepProblem, VariantRun, VariantUnavailable
-from speedmpc.mpc.controllers.nmpc.controller import build_problem, compiled_step
-from speedmpc.mpc.controllers.nmpc.problem import JERK_FROM, SpeedTrackingProblem
+from speedmpc.benchmarks.step_problem import StepProblem, VariantRun, VariantUnavailable, ipopt_plan_differences
+from speedmpc.mpc.controllers.nmpc.controller import compiled_step
+from speedmpc.mpc.controllers.nmpc.problem import JERK_FROM, ParameterLayout, SpeedTrackingProblem
 
 INSTALL_HINT = "do-mpc is not installed: pip install -e '.[bench]'"
 STAGE_PARAMETERS = ("v_ref", "grade", "wind", "payload", "gear", "schedule", "v_lim_next", "jerk_on", "track_on")
@@ -278,17 +278,12 @@ def reference_agreement(problem: StepProblem, replay: DoMPCReplay, steps) -> dic
     effort held before the first): the problem is not convex, and a different start can end in a
     different local minimum. A step where the reference or do-mpc did not succeed maps to NaN.
     """
-    ocp = build_problem(problem.model, problem.settings)
-    solver = ocp.reference_solver()
-    slot = ocp.layout.slice("effort_prev")
-    differences = {}
-    for step in steps:
-        params = replay.parameters[step]
-        guess = replay.plans[step - 1] if step > 0 else np.full(ocp.horizon, params[slot][0])
-        efforts, stats = ocp.solve_reference(solver, params, guess)
-        solved = stats["success"] and not replay.variant.failed[step]
-        differences[int(step)] = float(np.max(np.abs(efforts - replay.plans[step]))) if solved else float("nan")
-    return differences
+    slot = ParameterLayout(problem.settings.horizon).slice("effort_prev")
+
+    def guess(step, params):
+        return replay.plans[step - 1] if step > 0 else np.full(problem.settings.horizon, params[slot][0])
+
+    return ipopt_plan_differences(problem, replay.parameters, replay.plans, steps, guess, ~replay.variant.failed)
 
 
 def run_do_mpc(problem: StepProblem) -> VariantRun:

@@ -146,43 +146,44 @@ def _mpc_goals(key: str, bench: dict) -> list[tuple[str, float | None, bool | No
     def ratio(a, b):
         return None if a is None or b in (None, 0) else a / b
 
-    def below(figure, limit):
-        return None if figure is None or limit is None else figure <= limit
+    def at_most(figure, limit):
+        return None if figure is None else figure <= limit
+
+    def under(figure, limit):
+        return None if figure is None else figure < limit
 
     g = GOALS
     rti_median, sqp_median = rti.get("median_ms"), sqp.get("median_ms")
+    rti_vs_acados = ratio(rti_median, acados_rti.get("median_ms"))
+    rti_p99, rti_max = ratio(rti.get("p99_ms"), rti_median), ratio(rti.get("max_ms"), rti_median)
+    feedback = ratio(rti.get("feedback_median_ms"), rti_median)
+    sqp_vs_acados = ratio(sqp_median, acados_sqp.get("median_ms"))
+    sqp_p99 = ratio(sqp.get("p99_ms"), acados_sqp.get("p99_ms"))
+    sqp_max = ratio(sqp.get("max_ms"), acados_sqp.get("max_ms"))
+    difference, speedup, caps = (rti.get("max_command_difference_vs_sqp_c"), rti.get("speedup_vs_do_mpc"),
+                                 sqp.get("iteration_cap_hits"))
     rows = [
         (f"{key} speedmpc_rti_c commands within {g['rti_command_difference']:g} of speedmpc_sqp_c at every step",
-         rti.get("max_command_difference_vs_sqp_c"),
-         below(rti.get("max_command_difference_vs_sqp_c"), g["rti_command_difference"])),
-        (f"{key} speedmpc_rti_c median / acados_rti median < 1", ratio(rti_median, acados_rti.get("median_ms")),
-         None if ratio(rti_median, acados_rti.get("median_ms")) is None
-         else ratio(rti_median, acados_rti.get("median_ms")) < 1.0),
-        (f"{key} speedmpc_rti_c p99 / median <= {g['rti_p99_over_median']:g}", ratio(rti.get("p99_ms"), rti_median),
-         below(ratio(rti.get("p99_ms"), rti_median), g["rti_p99_over_median"])),
-        (f"{key} speedmpc_rti_c max / median <= {g['rti_max_over_median']:g}", ratio(rti.get("max_ms"), rti_median),
-         below(ratio(rti.get("max_ms"), rti_median), g["rti_max_over_median"])),
-        (f"{key} speedmpc_rti_c feedback / step median <= 1/3", ratio(rti.get("feedback_median_ms"), rti_median),
-         below(ratio(rti.get("feedback_median_ms"), rti_median), g["rti_feedback_share"])),
-        (f"{key} speedmpc_rti_c >= {g['rti_vs_do_mpc']:g}x do-mpc", rti.get("speedup_vs_do_mpc"),
-         None if rti.get("speedup_vs_do_mpc") is None else rti["speedup_vs_do_mpc"] >= g["rti_vs_do_mpc"]),
-        (f"{key} speedmpc_sqp_c median / acados_sqp median <= {g['sqp_median_vs_acados_sqp']:g}",
-         ratio(sqp_median, acados_sqp.get("median_ms")),
-         below(ratio(sqp_median, acados_sqp.get("median_ms")), g["sqp_median_vs_acados_sqp"])),
-        (f"{key} speedmpc_sqp_c p99 / acados_sqp p99 < 1", ratio(sqp.get("p99_ms"), acados_sqp.get("p99_ms")),
-         None if ratio(sqp.get("p99_ms"), acados_sqp.get("p99_ms")) is None
-         else ratio(sqp.get("p99_ms"), acados_sqp.get("p99_ms")) < 1.0),
-        (f"{key} speedmpc_sqp_c max / acados_sqp max < 1", ratio(sqp.get("max_ms"), acados_sqp.get("max_ms")),
-         None if ratio(sqp.get("max_ms"), acados_sqp.get("max_ms")) is None
-         else ratio(sqp.get("max_ms"), acados_sqp.get("max_ms")) < 1.0),
-        (f"{key} speedmpc_sqp_c steps at the iteration cap = 0", sqp.get("iteration_cap_hits"),
-         None if sqp.get("iteration_cap_hits") is None else sqp["iteration_cap_hits"] == 0),
+         difference, at_most(difference, g["rti_command_difference"])),
+        (f"{key} speedmpc_rti_c median / acados_rti median < 1", rti_vs_acados, under(rti_vs_acados, 1.0)),
+        (f"{key} speedmpc_rti_c p99 / median <= {g['rti_p99_over_median']:g}", rti_p99,
+         at_most(rti_p99, g["rti_p99_over_median"])),
+        (f"{key} speedmpc_rti_c max / median <= {g['rti_max_over_median']:g}", rti_max,
+         at_most(rti_max, g["rti_max_over_median"])),
+        (f"{key} speedmpc_rti_c feedback / step median <= 1/3", feedback, at_most(feedback, g["rti_feedback_share"])),
+        (f"{key} speedmpc_rti_c >= {g['rti_vs_do_mpc']:g}x do-mpc", speedup,
+         None if speedup is None else speedup >= g["rti_vs_do_mpc"]),
+        (f"{key} speedmpc_sqp_c median / acados_sqp median <= {g['sqp_median_vs_acados_sqp']:g}", sqp_vs_acados,
+         at_most(sqp_vs_acados, g["sqp_median_vs_acados_sqp"])),
+        (f"{key} speedmpc_sqp_c p99 / acados_sqp p99 < 1", sqp_p99, under(sqp_p99, 1.0)),
+        (f"{key} speedmpc_sqp_c max / acados_sqp max < 1", sqp_max, under(sqp_max, 1.0)),
+        (f"{key} speedmpc_sqp_c steps at the iteration cap = 0", caps, at_most(caps, 0)),
     ]
     if _horizon(key) == "50":
         limit = g["step_max_share_of_sample_time"] * bench["sample_time_s"] * 1e3
         for name, row in (("speedmpc_rti_c", rti), ("speedmpc_sqp_c", sqp)):
             rows.append((f"{key} {name} max step <= {limit:g} ms (a tenth of the sample time)", row.get("max_ms"),
-                         below(row.get("max_ms"), limit)))
+                         at_most(row.get("max_ms"), limit)))
     return rows
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -9,7 +11,7 @@ import numpy as np
 from speedmpc.models.dynamics import VehicleModel
 from speedmpc.models.errors import SpeedmpcError
 from speedmpc.mpc.controllers.base import Observation
-from speedmpc.mpc.controllers.nmpc.controller import MPCSettings
+from speedmpc.mpc.controllers.nmpc.controller import MPCSettings, build_problem
 from speedmpc.mpc.controllers.pi.controller import PISettings
 
 ITERATION_CAP_STATUS = "Maximum_Iterations_Exceeded"
@@ -90,3 +92,23 @@ class VariantRun:
 
 class VariantUnavailable(SpeedmpcError):
     """A variant cannot run on this machine (e.g. an optional package is missing); the message says why."""
+
+
+def ipopt_plan_differences(problem: StepProblem, parameters: Sequence[np.ndarray], plans: Sequence[np.ndarray],
+                           steps, guess: Callable[[int, np.ndarray], np.ndarray],
+                           usable: Sequence[bool] | None = None) -> dict[int, float]:
+    """Largest effort difference between a variant's plans and the project's IPOPT reference at ``steps``.
+
+    The reference (:meth:`~speedmpc.mpc.controllers.nmpc.problem.SpeedTrackingProblem.reference_solver`)
+    solves each step's parameter vector ``parameters[step]`` from ``guess(step, parameters[step])``;
+    a step where it does not succeed, or where ``usable[step]`` is false, maps to NaN.
+    """
+    ocp = build_problem(problem.model, problem.settings)
+    solver = ocp.reference_solver()
+    differences = {}
+    for step in steps:
+        params = parameters[step]
+        efforts, stats = ocp.solve_reference(solver, params, guess(step, params))
+        solved = stats["success"] and (usable is None or usable[step])
+        differences[int(step)] = float(np.max(np.abs(efforts - plans[step]))) if solved else math.nan
+    return differences
