@@ -187,6 +187,36 @@ def test_slacks_are_zero_and_the_plan_is_the_penalty_free_optimum_when_no_limit_
     assert np.max(np.abs(optimum - plan)) < 1e-5
 
 
+def test_rti_split_in_prepare_and_feedback_gives_the_step_s_commands(car):
+    """Calling speedmpc_prepare then speedmpc_feedback on one workspace gives, bit for bit, the
+    commands of speedmpc_step on another fed the same observations."""
+    settings = MPCSettings(solver="rti")
+    _, whole = compiled_step(car, settings)
+    _, split = compiled_step(car, settings)
+    whole.reset()
+    split.reset()
+    for observation in _observations(car):
+        one = whole.step(observation)
+        split.prepare(observation)
+        two = split.feedback(observation)
+        assert (two.throttle, two.brake, two.status) == (one.throttle, one.brake, one.status)
+
+
+def test_the_c_merit_equals_the_problem_s_merit(car):
+    """speedmpc_evaluate (C, generated stage map) and SpeedTrackingProblem.merit (CasADi) agree on
+    the plans of the step and on perturbed ones."""
+    problem, step = compiled_step(car, MPCSettings())
+    rng = np.random.default_rng(3)
+    for observation in _observations(car):
+        step.reset()
+        step.step(observation)
+        p, plan = step.last_parameters(), step.plan()
+        for efforts in (plan, np.clip(plan + 0.2 * rng.standard_normal(plan.size), -1.0, 1.0)):
+            value, speeds = step.evaluate(p, efforts)
+            assert value == pytest.approx(problem.merit(efforts, p), rel=1e-12, abs=1e-12)
+            assert np.allclose(speeds, np.array(problem.rollout(efforts, p)).ravel(), rtol=0, atol=1e-12)
+
+
 def test_rti_feedback_is_a_small_part_of_the_step_and_tracks(car, car_pi):
     controller = _mpc(car, car_pi, solver="rti")
     outputs = []
