@@ -1,4 +1,4 @@
-"""Errors of scenario and study files (:class:`speedmpc.models.errors.InputFileError` subclasses)."""
+"""Errors of scenario, study and route files (:class:`speedmpc.models.errors.InputFileError` subclasses)."""
 
 from __future__ import annotations
 
@@ -17,3 +17,10 @@ class StudyFileError(InputFileError):
 
     def __init__(self, path, field: str, value, allowed: str):
         super().__init__(path, field, value, allowed, kind="study file")
+
+
+class RouteFileError(InputFileError):
+    """A route file is malformed."""
+
+    def __init__(self, path, field: str, value, allowed: str):
+        super().__init__(path, field, value, allowed, kind="route file")

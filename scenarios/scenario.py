@@ -42,7 +42,6 @@ from pathlib import Path
 
 import numpy as np
 
-from speedmpc.models.checks import is_finite_real
 from speedmpc.models.constants import KMH
 from speedmpc.models.errors import VehicleFileError
 from speedmpc.models.files import bundled_names, bundled_or_given_path, looks_like_path, read_toml, resolve_reference
@@ -51,7 +50,9 @@ from speedmpc.models.simulate import Profile
 from speedmpc.models.vehicle_file import FieldDoc, bundled_vehicle_names, load_vehicle, table_keys
 from speedmpc.scenarios.case import MAX_SAMPLES, ComfortLimits, DrivingCase
 from speedmpc.scenarios.cycles import WLTC_CLASSES, Cycle, load_cycle_csv, nedc, wltc
-from speedmpc.scenarios.errors import ScenarioFileError
+from speedmpc.scenarios.errors import RouteFileError, ScenarioFileError
+from speedmpc.scenarios.reader import FileReader
+from speedmpc.scenarios.routes import load_route
 
 KINDS = ("closed_loop", "open_loop")
 REFERENCE_TYPES = ("speed_kmh", "steps", "ramps", "zones", "cycle")
@@ -197,7 +198,7 @@ FIELDS = (
         "road",
         "The road grade over distance.",
         kind="table",
-        allowed="either `grade` or `pieces`",
+        allowed="one of `grade`, `pieces` and `route`",
         required=False,
         default_note="none: a flat road",
     ),
@@ -218,6 +219,15 @@ FIELDS = (
         allowed=f"length > 0 m, all lengths together at most {MAX_POSITION:g} m; grade in [-30, 30] %",
         required=False,
         default_note="0 % everywhere",
+    ),
+    FieldDoc(
+        "road.route",
+        "A route file: its grade over distance, and its speed limits unless the scenario has `[speed_limit]` "
+        "(`speedmpc list` shows the bundled routes).",
+        kind="text",
+        allowed="a bundled route name or a `.toml` path (relative to the scenario file)",
+        required=False,
+        default_note="none",
     ),
     FieldDoc(
         "wind",
@@ -425,99 +435,6 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     return parse_scenario(read_toml(path, ScenarioFileError), path)
 
 
-class _Reader:
-    """Typed access to a parsed TOML table with errors that name file and field."""
-
-    def __init__(self, path):
-        self.path = path
-
-    def fail(self, dotted, value, allowed):
-        raise ScenarioFileError(self.path, dotted, value, allowed)
-
-    def table(self, raw, dotted, keys, required=False):
-        value = raw.get(dotted.split(".")[-1]) if raw is not None else None
-        if value is None:
-            if required:
-                self.fail(dotted, None, "is required (a table)")
-            return {}
-        if not isinstance(value, dict):
-            self.fail(dotted, value, "must be a table")
-        for key in value:
-            if keys is not None and key not in keys:
-                self.fail(f"{dotted}.{key}", value[key], f"unknown key; allowed: {sorted(keys)}")
-        return value
-
-    def number(self, table, dotted, default=None, low=-math.inf, high=math.inf, low_open=False):
-        key = dotted.split(".")[-1]
-        if key not in table:
-            if default is None:
-                self.fail(dotted, None, "is required")
-            return float(default)
-        value = table[key]
-        if not is_finite_real(value):
-            self.fail(dotted, value, "must be a finite number")
-        if (value <= low if low_open else value < low) or value > high:
-            bracket = "(" if low_open else "["
-            self.fail(dotted, value, f"must lie in {bracket}{low:g}, {high:g}]")
-        return float(value)
-
-    def field(self, table, dotted, default=None):
-        """A number checked against its :data:`FIELDS` entry (``default`` overrides the entry's)."""
-        spec = FIELD_BY_NAME[dotted]
-        low = -math.inf if spec.low is None else spec.low
-        high = math.inf if spec.high is None else spec.high
-        return self.number(table, dotted, spec.default if default is None else default, low, high, spec.low_open)
-
-    def text(self, table, dotted, default=None, choices=None):
-        key = dotted.split(".")[-1]
-        if key not in table:
-            if default is None:
-                self.fail(dotted, None, "is required")
-            return default
-        value = table[key]
-        if not isinstance(value, str) or not value.strip():
-            self.fail(dotted, value, "must be a non-empty string")
-        if choices is not None and value not in choices:
-            self.fail(dotted, value, f"must be one of {list(choices)}")
-        return value
-
-    def pairs(
-        self,
-        table,
-        dotted,
-        x_name,
-        y_name,
-        x_low=-math.inf,
-        y_low=-math.inf,
-        y_high=math.inf,
-        increasing=True,
-        x_high=math.inf,
-    ):
-        key = dotted.split(".")[-1]
-        value = table.get(key)
-        if not isinstance(value, list) or not value:
-            self.fail(dotted, value, f"must be a non-empty list of [{x_name}, {y_name}] pairs")
-        out = []
-        for i, pair in enumerate(value):
-            if (
-                not isinstance(pair, list)
-                or len(pair) != 2
-                or not all(is_finite_real(x) for x in pair)
-            ):
-                self.fail(f"{dotted}[{i}]", pair, f"must be a pair of finite numbers [{x_name}, {y_name}]")
-            if not x_low <= pair[0] <= x_high:
-                bound = f"must be >= {x_low:g}" if x_high == math.inf else f"must lie in [{x_low:g}, {x_high:g}]"
-                self.fail(f"{dotted}[{i}]", pair, f"{x_name} {bound}")
-            if not y_low <= pair[1] <= y_high:
-                self.fail(f"{dotted}[{i}]", pair, f"{y_name} must lie in [{y_low:g}, {y_high:g}]")
-            out.append((float(pair[0]), float(pair[1])))
-        if increasing:
-            for i in range(1, len(out)):
-                if out[i][0] <= out[i - 1][0]:
-                    self.fail(f"{dotted}[{i}]", list(out[i]), f"{x_name} must be strictly increasing")
-        return out
-
-
 def _steps_profile(points, eps=0.01):
     """Piecewise-constant reference from ``(time, speed)`` steps (a short ramp per step)."""
     xs, ys = [points[0][0]], [points[0][1]]
@@ -552,7 +469,7 @@ def _cycle(reader, ref, base: Path) -> Cycle:
 
 def parse_scenario(raw: dict, path: str | Path = "<memory>") -> Scenario:
     """Validate a parsed scenario and build :class:`Scenario`."""
-    r = _Reader(path)
+    r = FileReader(path, ScenarioFileError, FIELD_BY_NAME)
     for key in raw:
         if key not in _TOP:
             r.fail(key, raw[key], f"unknown key; allowed top-level keys: {sorted(_TOP)}")
@@ -586,10 +503,17 @@ def parse_scenario(raw: dict, path: str | Path = "<memory>") -> Scenario:
     payload = r.field(raw, "payload_kg")
 
     road = r.table(raw, "road", table_keys(FIELDS, "road"))
-    if "grade" in road and "pieces" in road:
-        r.fail("road", sorted(road), "give either 'grade' (by distance) or 'pieces' (lengths), not both")
-    cycle = None
-    if "grade" in road:
+    if len(road) > 1:
+        r.fail("road", sorted(road), "give one of 'grade' (by distance), 'pieces' (lengths) and 'route' (a file)")
+    cycle, route = None, None
+    if "route" in road:
+        name = r.text(road, "road.route")
+        try:
+            route = load_route(resolve_reference(name, Path(str(path)).parent))
+        except RouteFileError as exc:
+            r.fail("road.route", name, f"the route cannot be loaded: {exc}")
+        grade = route.grade_profile()
+    elif "grade" in road:
         points = r.pairs(
             road, "road.grade", "distance m", "grade %", x_low=0.0, y_low=-30.0, y_high=30.0, x_high=MAX_POSITION
         )
@@ -641,6 +565,8 @@ def parse_scenario(raw: dict, path: str | Path = "<memory>") -> Scenario:
             x_high=MAX_POSITION,
         )
         speed_limit = _steps_profile([(s, v * KMH) for s, v in zones], eps=1.0)
+    elif route is not None:
+        speed_limit = route.speed_limit
 
     speed_ref, by_position, open_loop = None, False, None
     if kind == "closed_loop":
@@ -701,7 +627,7 @@ def parse_scenario(raw: dict, path: str | Path = "<memory>") -> Scenario:
             speeds = np.concatenate([cycle.speed[(1 if i else 0) :] for i in range(repeat)])
             speed_ref = Profile(tuple(times), tuple(speeds))
             if cycle.grade is not None:
-                if "grade" in road or "pieces" in road:
+                if road:
                     r.fail("road", sorted(road), "the cycle file brings its own grade_pct column; remove [road]")
                 positions = cycle.positions()
                 keep = np.concatenate([[True], np.diff(positions) > 1e-6])

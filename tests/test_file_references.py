@@ -1,4 +1,4 @@
-"""The generated vehicle-, scenario- and study-file references document every key the loaders accept.
+"""The generated vehicle-, scenario-, study- and route-file references document every key the loaders accept.
 
 The accepted keys are found independently of the schemas where possible: from the bundled
 files, and from the loaders' own "unknown key; allowed: [...]" messages for a key they do not
@@ -93,8 +93,8 @@ def _documented(rows: dict[str, list[str]], table: str) -> set[str]:
     }
 
 
-def test_the_three_pages_are_rendered_with_an_example():
-    assert set(PAGES) == {"vehicle_file.md", "scenario_file.md", "study_file.md"}
+def test_the_four_pages_are_rendered_with_an_example():
+    assert set(PAGES) == {"vehicle_file.md", "scenario_file.md", "study_file.md", "route_file.md"}
     for page in PAGES.values():
         assert page.count("```toml") >= 1
     assert "[launch]" in PAGES["vehicle_file.md"]
@@ -329,3 +329,18 @@ def test_the_extension_writes_the_pages(tmp_path):
     app.handlers["builder-inited"](app)
     for name, text in PAGES.items():
         assert (tmp_path / "reference" / name).read_text(encoding="utf-8") == text
+
+
+def test_every_route_field_is_documented_and_an_undocumented_key_is_rejected():
+    from speedmpc.scenarios import routes
+    from speedmpc.scenarios.errors import RouteFileError
+
+    documented = ROWS["route_file.md"]
+    for f in routes.FIELDS:
+        assert documented[f.name][3] == file_reference._cell(f.allowed_text)
+        assert documented[f.name][4] == file_reference._cell(f.default_text)
+    for name in routes.bundled_route_names():
+        raw = tomllib.loads(routes.route_path(name).read_text(encoding="utf-8"))
+        assert set(raw) <= set(documented), name
+    with pytest.raises(RouteFileError, match=UNKNOWN):
+        routes.parse_route({"description": "d", "source": "s", "grade": [[0, 0], [1, 0]], UNKNOWN: 1})

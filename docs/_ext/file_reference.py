@@ -33,7 +33,7 @@ from speedmpc.mpc.controllers import registry
 from speedmpc.mpc.controllers.lpf.laws import SumoCC, ThesisLPF
 from speedmpc.mpc.controllers.nmpc.controller import SOLVERS, MPCSettings
 from speedmpc.mpc.controllers.pi.controller import ANTI_WINDUP, PISettings
-from speedmpc.scenarios import scenario, study
+from speedmpc.scenarios import routes, scenario, study
 
 REFERENCE_DIR = Path(__file__).resolve().parent.parent / "reference"
 """Where :func:`write_references` writes by default (``docs/reference``)."""
@@ -395,6 +395,30 @@ def study_page() -> str:
     return "\n".join(lines)
 
 
+def route_page() -> str:
+    """The route-file reference (MyST Markdown)."""
+    lines = [
+        GENERATED,
+        "",
+        "# Route file reference",
+        "",
+        "A route file is a TOML file with a road's grade or elevation over distance (along the road) and "
+        "optionally its speed limits; a scenario drives it with `[road] route = \"<name or path>\"`. Grades are "
+        "percent, elevations metres and limits km/h in the file; everything is SI after loading. Unknown keys are "
+        "rejected, and every problem raises `RouteFileError` naming the file, the field, the value and what is "
+        "allowed. Bundled routes (made by `speedmpc.scenarios.route_design`, constructed, not surveyed): "
+        + ", ".join(f"`{n}`" for n in routes.bundled_route_names())
+        + ".",
+        "",
+        *_table(_doc_rows(routes.FIELDS)),
+        "## Example",
+        "",
+    ]
+    text = _bundled_text("speedmpc.scenarios", "routes", "truck_flat_highway.toml")
+    lines += _example(text, "The bundled `truck_flat_highway.toml`:")
+    return "\n".join(lines)
+
+
 def render_references() -> dict[str, str]:
     """Render the file references.
 
@@ -407,6 +431,7 @@ def render_references() -> dict[str, str]:
         "vehicle_file.md": vehicle_page(),
         "scenario_file.md": scenario_page(),
         "study_file.md": study_page(),
+        "route_file.md": route_page(),
     }
 
 

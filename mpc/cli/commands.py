@@ -29,8 +29,8 @@ class Handler:
 def _list(subparsers) -> None:
     listing = subparsers.add_parser(
         "list",
-        help="bundled scenarios and vehicles with their descriptions",
-        description="List the bundled scenarios and vehicles.",
+        help="bundled scenarios, vehicles and routes with their descriptions",
+        description="List the bundled scenarios, vehicles and routes.",
     )
     listing.set_defaults(handler=Handler("listing", "list_command"))
 

@@ -1,6 +1,6 @@
-"""``speedmpc list``: the bundled scenarios and vehicles.
+"""``speedmpc list``: the bundled scenarios, vehicles and routes.
 
-The scenario descriptions are read from the files alone (no vehicle model is built, nor
+The scenario and route descriptions are read from the files alone (no vehicle model is built, nor
 CasADi loaded), so the list answers at once.
 """
 
@@ -11,14 +11,16 @@ from pathlib import Path
 
 from speedmpc.models.files import bundled_names, read_toml
 from speedmpc.models.vehicle_file import bundled_vehicle_names, load_vehicle
-from speedmpc.scenarios.errors import ScenarioFileError
+from speedmpc.scenarios.errors import RouteFileError, ScenarioFileError
 
 SCENARIO_FILES = ("speedmpc.scenarios", "files")
 """Package and folder of the bundled scenario files."""
+ROUTE_FILES = ("speedmpc.scenarios", "routes")
+"""Package and folder of the bundled route files."""
 
 
 def list_command(args) -> int:
-    """Print the bundled scenarios and vehicles with their descriptions; return the exit status."""
+    """Print the bundled scenarios, vehicles and routes with their descriptions; return the exit status."""
     package, folder = SCENARIO_FILES
     print("Scenarios:")
     for name in bundled_names(package, folder):
@@ -27,4 +29,9 @@ def list_command(args) -> int:
     print("Vehicles:")
     for name in bundled_vehicle_names():
         print(f"  {name:28s} {load_vehicle(name).description}")
+    print("Routes:")
+    package, folder = ROUTE_FILES
+    for name in bundled_names(package, folder):
+        path = Path(str(resources.files(package) / folder / f"{name}.toml"))
+        print(f"  {name:28s} {read_toml(path, RouteFileError)['description']}")
     return 0
