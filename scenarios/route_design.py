@@ -5,7 +5,8 @@ parabolic vertical curves; along a curve the grade changes linearly with distanc
 length ``K |Δg|`` (``K`` in metres per percent of grade change). :func:`design_alignment`
 draws such a sequence from a seed: hills whose grades alternate in sign (so the elevation
 stays bounded), a share of near-level tangents, and level ends of 1 km so that every drive
-starts and ends on a level road. The values in :data:`BUNDLED` were fixed before any
+starts and ends on a level road; the hills' grades are then shifted alike so that the route
+ends at the elevation it starts at (no net descent to save fuel on). The values in :data:`BUNDLED` were fixed before any
 controller was run on the routes; the routes are constructed, not surveyed, and their files
 say so. The minimum ``K`` values (60 m/% for the motorways, 30 m/% for the car's country
 road) are assumed, of the order highway design guides ask at those design speeds.
@@ -102,6 +103,7 @@ def design_alignment(design: AlignmentDesign) -> list[tuple[float, float]]:
         grades.pop()
     grades.append(0.0)
     lengths.append(end)
+    _level_out(grades, lengths, design.grade_range[1])
     points = [(0.0, 0.0)]
     start = 0.0
     for i in range(len(grades) - 1):
@@ -114,6 +116,23 @@ def design_alignment(design: AlignmentDesign) -> list[tuple[float, float]]:
         start = pvi
     points.append((design.length, 0.0))
     return [(round(s, 1), g) for s, g in points]
+
+
+def _level_out(grades: list[float], lengths: list[float], steepest: float) -> None:
+    """Shift the hills' grades alike (within ``steepest``) so that the route ends at its start elevation.
+
+    A route that ends lower than it starts would save fuel by its net descent alone.
+    """
+    hills = [i for i, g in enumerate(grades) if abs(g) > 0.5]
+    for _ in range(20):
+        rise = sum(g * length for g, length in zip(grades, lengths))
+        free = [i for i in hills if abs(grades[i]) < steepest or grades[i] * rise > 0]
+        if abs(rise) < 1e-6 or not free:
+            return
+        shift = -rise / sum(lengths[i] for i in free)
+        for i in free:
+            grades[i] = min(steepest, max(-steepest, grades[i] + shift))
+    grades[:] = [round(g, 3) for g in grades]
 
 
 def route_file_text(name: str, design: AlignmentDesign) -> str:

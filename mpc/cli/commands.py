@@ -150,6 +150,34 @@ def _sumo(subparsers) -> None:
     sumo.set_defaults(handler=Handler("sumo", "sumo_command"))
 
 
+def _optimum(subparsers) -> None:
+    optimum = subparsers.add_parser(
+        "optimum",
+        help="the fuel-optimal speed profile over a route (dynamic programming), the bound for eco-driving",
+        description="Solve the fuel-optimal speed profile over a route (bundled name or path to a route file) "
+        "for a vehicle, inside a speed band around the set speed, no slower than a trip time, by dynamic "
+        "programming on the vehicle model, and write optimum.json, profile.csv and optimum.png. The output folder "
+        "must be new, empty or an earlier output of 'speedmpc optimum'. Exit status 2 for bad input.",
+    )
+    optimum.add_argument("route", help="bundled route name (see 'speedmpc list') or path to a route file")
+    optimum.add_argument("--vehicle", default="truck", help="bundled vehicle name or path (default: %(default)s)")
+    optimum.add_argument("--set-speed-kmh", default="80", metavar="KMH", help="set speed (default: %(default)s)")
+    optimum.add_argument(
+        "--band", default="-8,5", metavar="LOW,HIGH", help="speed band in %% of the set speed (default: %(default)s)"
+    )
+    optimum.add_argument(
+        "--trip-time", metavar="SECONDS", help="longest trip time (default: the route's length at the set speed)"
+    )
+    optimum.add_argument("--payload-kg", default="0", metavar="KG", help="payload (default: %(default)s)")
+    optimum.add_argument("--distance-step", default="50", metavar="M", help="stage length (default: %(default)s)")
+    optimum.add_argument("--speed-step", default="0.1", metavar="MPS", help="speed grid step (default: %(default)s)")
+    optimum.add_argument(
+        "--check-grid", action="store_true", help="also solve on halved grids and report the change of fuel"
+    )
+    optimum.add_argument("--out", metavar="DIR", help="output folder (default: results/optimum/<route>)")
+    optimum.set_defaults(handler=Handler("optimum", "optimum_command"))
+
+
 SWEEP_OUT = "results/sweeps"
 """Parent of the default results folder of ``speedmpc sweep``."""
 
@@ -176,7 +204,7 @@ def _sweep(subparsers) -> None:
     sweep.set_defaults(handler=Handler("sweep", "sweep_command"))
 
 
-COMMANDS = (_list, _run, _validate, _inspect, _calibrate, _export_c, _sumo, _sweep)
+COMMANDS = (_list, _run, _validate, _inspect, _calibrate, _export_c, _sumo, _sweep, _optimum)
 """Adders of the built-in sub-commands, in the order of ``speedmpc --help``."""
 
 

@@ -1,0 +1,1 @@
+"""Eco-driving: the fuel-optimal bound over a route."""
