@@ -30,11 +30,12 @@ def truck():
 
 def test_on_a_level_road_without_aero_and_idle_fuel_constant_speed_is_optimal():
     # Fuel per metre is then (F_roll / eta + T_fric(w) i / r) / (eta_i LHV): increasing and convex in the
-    # speed, so with the trip time of the set speed the set speed throughout is optimal (Jensen).
+    # speed, so with the trip time of the set speed the set speed throughout is optimal (Jensen), in a
+    # gear held throughout (free gears: the schedule's throttle-dependent bands would break the convexity).
     params = load_vehicle("car").with_changes(body={"drag_coefficient": 0.0}, fuel={"idle_fuel_rate": 0.0})
     model = build_vehicle(params)
     speed, length = 70 * KMH, 3000.0
-    optimum = fuel_optimum(model, _route(0.0, length), OptimumSettings(speed))
+    optimum = fuel_optimum(model, _route(0.0, length), OptimumSettings(speed, gears="free"))
     assert np.all(optimum.speed == pytest.approx(speed, abs=1e-12))
     assert optimum.trip_time == pytest.approx(length / speed, rel=1e-12)
     gear = int(optimum.gear[0])
@@ -60,7 +61,8 @@ def test_down_a_steep_grade_it_holds_the_top_of_the_band_and_brakes_what_gravity
     # the grade force less rolling resistance, aero drag and the engine's drag in the chosen gear.
     p, payload, speed, length = truck.params, 20000.0, 80 * KMH, 2000.0
     theta = math.atan(-0.06)
-    optimum = fuel_optimum(truck, _route(-6.0, length), OptimumSettings(speed, band=(-0.08, 0.0), payload=payload))
+    settings = OptimumSettings(speed, band=(-0.08, 0.0), payload=payload, gears="free")
+    optimum = fuel_optimum(truck, _route(-6.0, length), settings)
     assert np.all(optimum.speed == pytest.approx(speed, abs=1e-12))
     assert np.all(optimum.load == 0.0)
     gear = int(optimum.gear[0])
@@ -111,6 +113,13 @@ def test_every_transition_of_the_optimum_is_what_the_vehicle_model_does(truck):
         assert np.all(named["engine_speed"] >= p.engine.idle_speed)
         assert np.all(named["engine_speed"] <= p.engine.cutoff_speed)
         assert np.all((load >= 0) & (load <= 1)) and np.all(load * brake == 0)
+        # a gear the shift schedule holds: inside its hysteresis band at the throttle, none below the start gear
+        s = p.shifting
+        up = s.upshift_speed[0] + load * (s.upshift_speed[1] - s.upshift_speed[0])
+        down = s.downshift_speed[0] + load * (s.downshift_speed[1] - s.downshift_speed[0])
+        top, start = optimum.gear == p.n_gears, optimum.gear == p.launch.start_gear
+        assert np.all(top | (named["engine_speed"] <= up + 1e-6))
+        assert np.all(start | (named["engine_speed"] >= down - 1e-6))
         rates.append(named["fuel_rate"] / speed)
         forces.append(named["brake_force"])
     simpson = step / 6 * (rates[0] + 4 * rates[1] + rates[2])
@@ -144,9 +153,23 @@ def test_halving_both_grids_changes_the_fuel_by_less_than_0_2_percent(truck):
     assert abs(fine.trip_time - coarse.trip_time) < 1.0
 
 
+def test_free_gears_save_at_least_what_the_schedule_allows(truck):
+    route = load_route("truck_hilly_highway")
+    results = {}
+    for gears in ("schedule", "free"):
+        settings = OptimumSettings(80 * KMH, payload=20000.0, distance_step=100.0, speed_step=0.2, gears=gears)
+        results[gears] = fuel_optimum(truck, route, settings)
+    assert results["free"].fuel_kg <= results["schedule"].fuel_kg
+
+
 @pytest.mark.parametrize(
     ("change", "field"),
-    [({"set_speed": 0.0}, "set_speed"), ({"band": (0.1, 0.2)}, "band"), ({"speed_step": -1.0}, "speed_step")],
+    [
+        ({"set_speed": 0.0}, "set_speed"),
+        ({"band": (0.1, 0.2)}, "band"),
+        ({"speed_step": -1.0}, "speed_step"),
+        ({"gears": "manual"}, "gears"),
+    ],
 )
 def test_bad_settings_are_named(change, field):
     arguments = {"set_speed": 20.0, **change}

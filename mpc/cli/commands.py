@@ -169,6 +169,12 @@ def _optimum(subparsers) -> None:
         "--trip-time", metavar="SECONDS", help="longest trip time (default: the route's length at the set speed)"
     )
     optimum.add_argument("--payload-kg", default="0", metavar="KG", help="payload (default: %(default)s)")
+    optimum.add_argument(
+        "--gears",
+        choices=("schedule", "free"),
+        default="schedule",
+        help="gears the shift schedule holds, or any gear between idle and cut-off (default: %(default)s)",
+    )
     optimum.add_argument("--distance-step", default="50", metavar="M", help="stage length (default: %(default)s)")
     optimum.add_argument("--speed-step", default="0.1", metavar="MPS", help="speed grid step (default: %(default)s)")
     optimum.add_argument(

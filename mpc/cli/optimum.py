@@ -53,6 +53,7 @@ def optimum_command(args) -> int:
         "distance_step": number_option(args.distance_step, "--distance-step", 0.0, route.length, "m"),
         "speed_step": number_option(args.speed_step, "--speed-step", 0.0, 10.0, "m/s"),
         "payload": number_option(args.payload_kg, "--payload-kg", -1e-12, 1e5, "kg"),
+        "gears": args.gears,
     }
     try:
         settings = OptimumSettings(**settings)

@@ -11,7 +11,9 @@ the steady state of the torque lag), so two evaluations per gear give the load a
 rate of any required acceleration. A stage's fuel ``∫ rate / v ds`` and braking energy are
 integrated by Simpson's rule at its start, middle and end speeds, its time is exact
 (``2 Δs / (v_i + v_j)``). The gear is a decision of each stage (free shifts, no
-interruption), which makes the result a bound for a vehicle that follows its shift schedule.
+interruption), among the gears the vehicle's shift schedule holds at that speed and throttle
+(or, with ``gears="free"``, among all), which makes the result a bound for a vehicle that
+follows its schedule.
 
 The trip time is met by the Lagrange multiplier of time: for a weight ``λ`` [kg/s] the
 recursion minimises ``fuel + λ · time``; bisection on ``λ`` finds the most economical profile
@@ -22,7 +24,7 @@ no slower than the target trip time (Hellström et al., Control Engineering Prac
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import casadi as ca
 import numpy as np
@@ -31,12 +33,15 @@ from speedmpc.models.compiled import NumpyCall, compile_functions
 from speedmpc.models.constants import GRAVITY
 from speedmpc.models.dynamics import VehicleModel
 from speedmpc.models.errors import SettingError
+from speedmpc.models.gears import shift_speeds
 from speedmpc.scenarios.routes import Route
 
 BRAKE_PROBE = 0.1
 """Brake pedal at which the model's brake force is sampled (inside its linear range) [-]."""
 BISECTION_STEPS = 60
 """Bisection steps on the time weight (its bracket shrinks by 2^-60)."""
+GEAR_CHOICES = ("schedule", "free")
+"""How the optimum chooses the gear of a stage (:attr:`OptimumSettings.gears`)."""
 TIME_TOLERANCE = 1e-9
 """Relative excess over the trip-time target still counted as meeting it (rounding of the stage times)."""
 
@@ -61,6 +66,10 @@ class OptimumSettings:
         Payload [kg].
     headwind : float
         Constant headwind [m/s].
+    gears : str
+        ``"schedule"``: in each stage a gear the vehicle's shift schedule holds there (its engine
+        speed inside the hysteresis band at the stage's throttle); ``"free"``: any gear between
+        idle and cut-off.
     """
 
     set_speed: float
@@ -70,8 +79,11 @@ class OptimumSettings:
     speed_step: float = 0.1
     payload: float = 0.0
     headwind: float = 0.0
+    gears: str = "schedule"
 
     def __post_init__(self):
+        if self.gears not in GEAR_CHOICES:
+            raise SettingError("OptimumSettings", "gears", self.gears, f"must be one of {list(GEAR_CHOICES)}")
         checks = (
             ("set_speed", self.set_speed > 0.0, "must be > 0 m/s"),
             ("band", -1.0 < self.band[0] <= 0.0 <= self.band[1], "must be (low, high) with -1 < low <= 0 <= high"),
@@ -87,15 +99,7 @@ class OptimumSettings:
 
     def halved(self) -> OptimumSettings:
         """The same problem on grids of half the steps (for the grid-convergence check)."""
-        return OptimumSettings(
-            self.set_speed,
-            self.band,
-            self.trip_time,
-            0.5 * self.distance_step,
-            0.5 * self.speed_step,
-            self.payload,
-            self.headwind,
-        )
+        return replace(self, distance_step=0.5 * self.distance_step, speed_step=0.5 * self.speed_step)
 
 
 @dataclass(frozen=True)
@@ -168,22 +172,6 @@ class Optimum:
         return int(np.count_nonzero(np.diff(self.gear)))
 
 
-@dataclass(frozen=True)
-class _Stages:
-    """Every transition of every stage ``(K, n, n)``: fuel [kg] (inf where infeasible), gear index, braking
-    energy [J], and ``(K, n, n, 3)`` load and brake at the stage's start, middle and end; the time [s] of a
-    transition ``(n, n)``, alike in every stage (equal stages)."""
-
-    position: np.ndarray
-    speeds: np.ndarray
-    fuel: np.ndarray
-    time: np.ndarray
-    gear: np.ndarray
-    load: np.ndarray
-    brake: np.ndarray
-    braking_energy: np.ndarray
-
-
 def fuel_optimum(model: VehicleModel, route: Route, settings: OptimumSettings) -> Optimum:
     """The fuel-optimal profile over ``route`` no slower than the trip-time target.
 
@@ -252,86 +240,163 @@ def _speed_grid(settings: OptimumSettings) -> np.ndarray:
     return v + step * np.arange(-below, above + 1)
 
 
-def _stage_costs(model: VehicleModel, route: Route, settings: OptimumSettings) -> _Stages:
-    p = model.params
-    speeds = _speed_grid(settings)
-    n = len(speeds)
-    count = max(1, int(round(route.length / settings.distance_step)))
-    position = np.linspace(0.0, route.length, count + 1)
-    step = route.length / count
-    grade = route.mean_grade(position[:-1], position[1:])
-    # A speed at a stage end must respect the limit there and on both stages it joins.
-    limit = route.limit_at(position)
-    lowest = np.minimum(limit, np.minimum(np.append(limit[1:], np.inf), np.insert(limit[:-1], 0, np.inf)))
-    allowed = speeds[None, :] <= lowest[:, None] + 1e-9
+class StageCosts:
+    """The transitions between grid speeds over the stages of a road, each stage computed when first asked for.
 
-    # The three points of Simpson's rule over a stage's distance: its start, its middle (where a
-    # uniform acceleration has reached sqrt((v_i^2 + v_j^2) / 2)) and its end.
-    middle = np.sqrt(0.5 * (speeds[:, None] ** 2 + speeds[None, :] ** 2))
-    sampled_speeds, inverse = np.unique(np.concatenate([speeds, middle.ravel()]), return_inverse=True)
-    at_points = (
-        np.broadcast_to(inverse[:n, None], (n, n)),
-        inverse[n:].reshape(n, n),
-        np.broadcast_to(inverse[None, :n], (n, n)),
-    )
-    point_speeds = (speeds[:, None], middle, speeds[None, :])
-    ratios = np.asarray(p.driveline.overall_ratios)
-    engine = np.outer(sampled_speeds, ratios) / p.tyres.radius
-    usable = (engine >= p.engine.idle_speed) & (engine <= p.engine.cutoff_speed)
-    if not usable.any():
-        raise SettingError("fuel_optimum", "set_speed", settings.set_speed, "no gear holds the engine speed there")
-    velocity, gear_index = np.nonzero(usable)
+    Stage ``k`` runs from ``k Δs`` to ``(k + 1) Δs``. A transition ``i -> j`` accelerates uniformly
+    from grid speed ``i`` to ``j``; its fuel [kg] is ``inf`` where no gear, load or brake gives it
+    or where a speed limit forbids either end.
 
-    evaluate = _affine_model(model, settings, sampled_speeds[velocity], ratios[gear_index], gear_index + 1)
-    shape = (count, n, n)
-    best = {"fuel": np.full(shape, np.inf), "gear": np.zeros(shape, dtype=np.int8), "braking_energy": np.zeros(shape)}
-    for name in ("load", "brake"):
-        best[name] = np.zeros((*shape, 3))
-    need = (speeds[None, :] ** 2 - speeds[:, None] ** 2) / (2.0 * step)  # uniform over the stage
-    time = 2.0 * step / (speeds[:, None] + speeds[None, :])
-    weights = (step / 6.0, 4.0 * step / 6.0, step / 6.0)
-    gravity_normal = (p.body.mass + settings.payload) * GRAVITY * np.cos(grade)
-    # The pedal's force is linear up to the tyres' limit; the DP stays well inside it.
-    reach = np.minimum(1.0, 0.9 * p.tyres.friction_coefficient * gravity_normal / p.brakes.max_force)
-    for k in range(count):
-        sampled = evaluate(grade[k])
-        for g in np.unique(gear_index):
-            rows = gear_index == g
+    Parameters
+    ----------
+    model : VehicleModel
+    route : Route
+        The road (its grade and limits); a stage may run beyond its end only if the route is long enough.
+    settings : OptimumSettings
+        The band, the grids, the payload, the headwind and the gear choice.
+    step : float, optional
+        Stage length Δs [m]; default ``settings.distance_step``.
+
+    Attributes
+    ----------
+    speeds : numpy.ndarray
+        The grid speeds [m/s], the set speed among them.
+    time : numpy.ndarray
+        Time [s] of each transition ``(n, n)``, alike in every stage.
+    """
+
+    def __init__(self, model: VehicleModel, route: Route, settings: OptimumSettings, step: float | None = None):
+        p = model.params
+        self.params, self.route, self.settings = p, route, settings
+        self.step = float(settings.distance_step if step is None else step)
+        self.speeds = speeds = _speed_grid(settings)
+        n = len(speeds)
+        # The three points of Simpson's rule over a stage's distance: its start, its middle (where a
+        # uniform acceleration has reached sqrt((v_i^2 + v_j^2) / 2)) and its end.
+        middle = np.sqrt(0.5 * (speeds[:, None] ** 2 + speeds[None, :] ** 2))
+        sampled_speeds, inverse = np.unique(np.concatenate([speeds, middle.ravel()]), return_inverse=True)
+        self._at_points = (
+            np.broadcast_to(inverse[:n, None], (n, n)),
+            inverse[n:].reshape(n, n),
+            np.broadcast_to(inverse[None, :n], (n, n)),
+        )
+        self._point_speeds = (speeds[:, None], middle, speeds[None, :])
+        self._ratios = ratios = np.asarray(p.driveline.overall_ratios)
+        engine = np.outer(sampled_speeds, ratios) / p.tyres.radius
+        usable = (engine >= p.engine.idle_speed) & (engine <= p.engine.cutoff_speed)
+        if not usable.any():
+            raise SettingError("fuel_optimum", "set_speed", settings.set_speed, "no gear holds the engine speed there")
+        self._velocity, self._gear_index = np.nonzero(usable)
+        self._n_sampled = len(sampled_speeds)
+        self._evaluate = _affine_model(
+            model, settings, sampled_speeds[self._velocity], ratios[self._gear_index], self._gear_index + 1
+        )
+        self._need = (speeds[None, :] ** 2 - speeds[:, None] ** 2) / (2.0 * self.step)  # uniform over the stage
+        self.time = 2.0 * self.step / (speeds[:, None] + speeds[None, :])
+        self._weights = (self.step / 6.0, 4.0 * self.step / 6.0, self.step / 6.0)
+        self._cache: dict[int, dict[str, np.ndarray]] = {}
+
+    def stage(self, k: int) -> dict[str, np.ndarray]:
+        """Stage ``k``'s transitions: ``fuel``, ``gear`` (index), ``braking_energy`` [J] ``(n, n)``, and ``load``
+        and ``brake`` at the stage's start, middle and end ``(n, n, 3)``."""
+        if k not in self._cache:
+            self._cache[k] = self._compute(k)
+        return self._cache[k]
+
+    def _compute(self, k: int) -> dict[str, np.ndarray]:
+        p, settings, n = self.params, self.settings, len(self.speeds)
+        ends = self.step * np.array([k - 1, k, k + 1, k + 2], dtype=float)
+        grade = float(self.route.mean_grade(ends[1], ends[2]))
+        # A speed at a stage end must respect the limit there and on both stages it joins.
+        limit = self.route.limit_at(np.clip(ends, 0.0, None))
+        limit[0] = limit[0] if k > 0 else math.inf
+        start_limit, end_limit = min(limit[0], limit[1], limit[2]), min(limit[1], limit[2], limit[3])
+        normal = (p.body.mass + settings.payload) * GRAVITY * math.cos(grade)
+        # The pedal's force is linear up to the tyres' limit; the DP stays well inside it.
+        reach = min(1.0, 0.9 * p.tyres.friction_coefficient * normal / p.brakes.max_force)
+        sampled = self._evaluate(grade)
+        best = {"fuel": np.full((n, n), np.inf), "gear": np.zeros((n, n), dtype=np.int8)}
+        best["braking_energy"] = np.zeros((n, n))
+        best["load"], best["brake"] = np.zeros((n, n, 3)), np.zeros((n, n, 3))
+        for g in np.unique(self._gear_index):
+            rows = self._gear_index == g
             columns = []
             for value in sampled:
-                column = np.full(len(sampled_speeds), np.nan)
-                column[velocity[rows]] = value[rows]
+                column = np.full(self._n_sampled, np.nan)
+                column[self._velocity[rows]] = value[rows]
                 columns.append(column)
-            fuel = np.zeros((n, n))
-            braking_energy = np.zeros((n, n))
+            fuel, braking_energy = np.zeros((n, n)), np.zeros((n, n))
             loads, brakes = [], []
-            for at, v, weight in zip(at_points, point_speeds, weights):
+            for at, v, weight in zip(self._at_points, self._point_speeds, self._weights):
                 a0, a1, ab, f0, f1, fb = (column[at] for column in columns)
                 with np.errstate(invalid="ignore", divide="ignore"):
-                    load = (need - a0) / (a1 - a0)
-                    brake = BRAKE_PROBE * (a0 - need) / (a0 - ab)
+                    load = (self._need - a0) / (a1 - a0)
+                    brake = BRAKE_PROBE * (a0 - self._need) / (a0 - ab)
                 driving = (load >= 0.0) & (load <= 1.0)
-                braking = (load < 0.0) & (brake <= reach[k])
+                braking = (load < 0.0) & (brake <= reach)
+                if settings.gears == "schedule":
+                    engine = self._ratios[g] * v / p.tyres.radius
+                    held = _schedule_holds(p, g + 1, engine, np.where(driving, load, 0.0))
+                    driving &= held
+                    braking &= held
                 rate = np.where(driving, f0 + load * (f1 - f0), np.where(braking, f0, np.inf))
                 fuel += weight * rate / v
                 braking_energy += weight * np.where(braking, fb * brake / BRAKE_PROBE, 0.0)
                 loads.append(np.where(driving, load, 0.0))
                 brakes.append(np.where(braking, brake, 0.0))
             # The least fuel; between equal fuel (idling, braking) the gear whose engine brakes most.
-            current = best["fuel"][k]
+            current = best["fuel"]
             with np.errstate(invalid="ignore"):
                 tie = np.isfinite(fuel) & (np.abs(fuel - current) <= 1e-12 * np.abs(fuel))
-            better = (fuel < current) & ~tie | tie & (braking_energy < best["braking_energy"][k])
-            best["fuel"][k] = np.where(better, fuel, current)
-            best["gear"][k] = np.where(better, g, best["gear"][k])
-            best["braking_energy"][k] = np.where(better, braking_energy, best["braking_energy"][k])
-            best["load"][k] = np.where(better[..., None], np.stack(loads, axis=-1), best["load"][k])
-            best["brake"][k] = np.where(better[..., None], np.stack(brakes, axis=-1), best["brake"][k])
-        best["fuel"][k][~allowed[k], :] = np.inf
-        best["fuel"][k][:, ~allowed[k + 1]] = np.inf
+            better = (fuel < current) & ~tie | tie & (braking_energy < best["braking_energy"])
+            best["fuel"] = np.where(better, fuel, current)
+            best["gear"] = np.where(better, g, best["gear"])
+            best["braking_energy"] = np.where(better, braking_energy, best["braking_energy"])
+            best["load"] = np.where(better[..., None], np.stack(loads, axis=-1), best["load"])
+            best["brake"] = np.where(better[..., None], np.stack(brakes, axis=-1), best["brake"])
+        best["fuel"][self.speeds > start_limit + 1e-9, :] = np.inf
+        best["fuel"][:, self.speeds > end_limit + 1e-9] = np.inf
+        return best
+
+
+@dataclass(frozen=True)
+class _Stages:
+    """All stages of a route stacked: ``fuel``, ``gear``, ``braking_energy`` ``(K, n, n)``, ``load`` and
+    ``brake`` ``(K, n, n, 3)``; the transition ``time`` ``(n, n)``."""
+
+    position: np.ndarray
+    speeds: np.ndarray
+    fuel: np.ndarray
+    time: np.ndarray
+    gear: np.ndarray
+    load: np.ndarray
+    brake: np.ndarray
+    braking_energy: np.ndarray
+
+
+def _stage_costs(model: VehicleModel, route: Route, settings: OptimumSettings) -> _Stages:
+    count = max(1, int(round(route.length / settings.distance_step)))
+    costs = StageCosts(model, route, settings, route.length / count)
+    stages = [costs.stage(k) for k in range(count)]
+    stacked = {name: np.stack([stage[name] for stage in stages]) for name in stages[0]}
     return _Stages(
-        position, speeds, best["fuel"], time, best["gear"], best["load"], best["brake"], best["braking_energy"]
+        np.linspace(0.0, route.length, count + 1),
+        costs.speeds,
+        stacked["fuel"],
+        costs.time,
+        stacked["gear"],
+        stacked["load"],
+        stacked["brake"],
+        stacked["braking_energy"],
     )
+
+
+def _schedule_holds(params, gear: int, engine_speed, throttle):
+    """Whether the shift schedule holds ``gear`` at an engine speed and throttle: inside its hysteresis band."""
+    up, down = shift_speeds(params, throttle)
+    above = gear == params.launch.start_gear or engine_speed >= down
+    below = gear == params.n_gears or engine_speed <= up
+    return (gear >= params.launch.start_gear) & above & below
 
 
 def _affine_model(model: VehicleModel, settings: OptimumSettings, speed, ratio, gear):

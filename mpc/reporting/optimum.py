@@ -33,6 +33,7 @@ def optimum_summary(optimum: Optimum, route: Route, vehicle: str, finer: Optimum
         "headwind_mps": s.headwind,
         "distance_step_m": s.distance_step,
         "speed_step_mps": s.speed_step,
+        "gears": s.gears,
         "trip_time_target_s": optimum.trip_time_target,
         **_figures(optimum),
     }
