@@ -150,6 +150,27 @@ class Route:
         return self.speed_limit(position)
 
 
+def road_route(grade: Profile, length: float, speed_limit: Profile | None = None, name: str = "road") -> Route:
+    """A scenario's road as a :class:`Route` from 0 to ``length`` [m]: its grade profile (by position), its limits.
+
+    Parameters
+    ----------
+    grade : Profile
+        Grade angle [rad] over position [m] (held beyond its ends).
+    length : float
+        Where the route ends [m].
+    speed_limit : Profile, optional
+        Speed limit [m/s] over position [m].
+    name : str
+    """
+    inside = [x for x in grade.x if 0.0 < x < length]
+    distance = np.array([0.0, *inside, float(length)])
+    angles = np.asarray(grade(distance), dtype=float)
+    index = np.arange(len(distance) - 1)
+    elevation = np.concatenate([[0.0], np.cumsum(_rise(distance, angles, index, np.diff(distance)))])
+    return Route(name, "a scenario's road", "the scenario's grade profile", distance, angles, elevation, speed_limit)
+
+
 def bundled_route_names() -> list[str]:
     """Names of the route files shipped with speedmpc."""
     return bundled_names("speedmpc.scenarios", "routes")

@@ -338,6 +338,14 @@ FIELDS = (
         default_note="not run",
     ),
     FieldDoc(
+        "controllers.eco",
+        "Run the eco MPC (a fuel-optimal plan over the road ahead, tracked by the MPC) with these settings.",
+        kind="table",
+        allowed="settings listed below",
+        required=False,
+        default_note="not run",
+    ),
+    FieldDoc(
         "open_loop",
         "The open-loop runs: one from standstill, or one per speed range.",
         kind="table",

@@ -184,6 +184,22 @@ def _optimum(subparsers) -> None:
     optimum.set_defaults(handler=Handler("optimum", "optimum_command"))
 
 
+def _eco(subparsers) -> None:
+    eco = subparsers.add_parser(
+        "eco",
+        help="eco-driving study: PI, tracking MPC, eco MPC and the fuel optimum over the bundled routes",
+        description="Drive the bundled routes (truck: hilly, rolling and flat highway; car: hilly road) at "
+        "80 km/h with the PI, the tracking MPC and the eco MPC (its trip-time weight tuned to the PI's trip "
+        "time), solve the fuel optimum for the same trip times, sweep the time weight, and write eco.json, a "
+        "figure per route and pareto.png. The output folder must be new, empty or an earlier output of "
+        "'speedmpc eco'. Exit status 2 for bad input.",
+    )
+    eco.add_argument("--routes", metavar="LIST", help="comma-separated subset of the study's routes (default: all)")
+    eco.add_argument("--no-pareto", action="store_true", help="skip the sweep of the time weight")
+    eco.add_argument("--out", default="results/eco", metavar="DIR", help="output folder (default: %(default)s)")
+    eco.set_defaults(handler=Handler("eco", "eco_command"))
+
+
 SWEEP_OUT = "results/sweeps"
 """Parent of the default results folder of ``speedmpc sweep``."""
 
@@ -210,7 +226,7 @@ def _sweep(subparsers) -> None:
     sweep.set_defaults(handler=Handler("sweep", "sweep_command"))
 
 
-COMMANDS = (_list, _run, _validate, _inspect, _calibrate, _export_c, _sumo, _sweep, _optimum)
+COMMANDS = (_list, _run, _validate, _inspect, _calibrate, _export_c, _sumo, _sweep, _optimum, _eco)
 """Adders of the built-in sub-commands, in the order of ``speedmpc --help``."""
 
 

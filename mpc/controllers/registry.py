@@ -8,6 +8,10 @@ Controller tables of a scenario file map onto the controllers' settings:
   (operating point of the tuning, default the initial reference or 50 km/h) and the
   :class:`speedmpc.mpc.controllers.pi.controller.PISettings` options ``anti_windup``,
   ``tracking_time``, ``feedforward``, ``gain_schedule``;
+* ``[controllers.eco]``: the MPC's settings (the tracking MPC's, ``w_rate`` 20 unless set:
+  :data:`speedmpc.mpc.eco.controller.TRACKING_DEFAULTS`) and the eco planner's
+  ``lookahead_m``, ``band_pct`` (``[low, high]``), ``time_weight`` [kg/s], ``distance_step_m``,
+  ``speed_step_mps``, ``gears`` and ``accel_weight`` (:class:`speedmpc.mpc.eco.planner.EcoSettings`);
 * ``[controllers.lpf]``: ``model`` (``"sumo"``: SUMO's CC with the vType defaults of the
   vehicle class, or ``"thesis"``) and that model's settings (e.g. ``tau_engine``,
   ``speed_checks``).
@@ -33,9 +37,12 @@ from speedmpc.mpc.controllers.lpf.laws import SumoCC, ThesisLPF
 from speedmpc.mpc.controllers.nmpc.controller import MPCController, MPCSettings
 from speedmpc.mpc.controllers.pi.controller import PIController, PISettings
 from speedmpc.mpc.controllers.pi.tuning import tune_pi
+from speedmpc.mpc.eco.controller import TRACKING_DEFAULTS, EcoMPCController
+from speedmpc.mpc.eco.planner import EcoSettings
 from speedmpc.mpc.simulation.closed_loop import RunResult
 from speedmpc.scenarios.case import ComfortLimits, DrivingCase
 from speedmpc.scenarios.errors import ScenarioFileError
+from speedmpc.scenarios.routes import road_route
 from speedmpc.scenarios.scenario import Scenario
 
 _PI_TUNING_KEYS = {"crossover", "phase_margin", "tune_speed_kmh"}
@@ -176,6 +183,65 @@ def _build_mpc(scenario: Scenario, model: VehicleModel) -> MPCController:
     return MPCController(model, *mpc_settings(scenario, model))
 
 
+ECO_KEYS = {
+    "lookahead_m": "lookahead",
+    "band_pct": "band",
+    "time_weight": "time_weight",
+    "distance_step_m": "distance_step",
+    "speed_step_mps": "speed_step",
+    "gears": "gears",
+    "accel_weight": "accel_weight",
+}
+"""Keys of ``[controllers.eco]`` beyond the MPC's, and the :class:`EcoSettings` field each sets."""
+
+
+def eco_settings(scenario: Scenario, model: VehicleModel) -> tuple[MPCSettings, PISettings, EcoSettings]:
+    """The tracking MPC's, its fallback's and the planner's settings of a scenario's ``[controllers.eco]``."""
+    table = scenario.controllers.get("eco", {})
+    fallback = _pi_settings(scenario, model, scenario.controllers.get("pi", {}), scenario.case.comfort)
+    return _eco_tracking_settings(scenario, table), fallback, _eco_planner_settings(scenario, table)
+
+
+def _eco_tracking_settings(scenario: Scenario, table: dict) -> MPCSettings:
+    fixed = {"sample_time": scenario.sample_time, "comfort": scenario.case.comfort}
+    tracking = TRACKING_DEFAULTS | {k: v for k, v in table.items() if k not in ECO_KEYS}
+    return _settings(scenario, "eco", MPCSettings, tracking, fixed, extra_keys=ECO_KEYS)
+
+
+def _eco_planner_settings(scenario: Scenario, table: dict) -> EcoSettings:
+    eco = {}
+    for key, field in ECO_KEYS.items():
+        if key not in table:
+            continue
+        value = table[key]
+        if key == "band_pct":
+            if not (isinstance(value, list) and len(value) == 2 and all(is_finite_real(v) for v in value)):
+                raise ScenarioFileError(scenario.path, "controllers.eco.band_pct", value, "must be [low, high] in %")
+            value = (value[0] / 100.0, value[1] / 100.0)
+        elif key != "gears" and not is_finite_real(value):
+            raise ScenarioFileError(scenario.path, f"controllers.eco.{key}", value, "must be a finite number")
+        eco[field] = value
+    try:
+        return EcoSettings(**eco)
+    except SettingError as exc:
+        key = next((k for k, f in ECO_KEYS.items() if f == exc.field), exc.field)
+        raise ScenarioFileError(scenario.path, f"controllers.eco.{key}", table.get(key), exc.allowed) from None
+
+
+def _check_eco_table(scenario: Scenario, table: dict) -> None:
+    _eco_tracking_settings(scenario, table)
+    _eco_planner_settings(scenario, table)
+
+
+def _build_eco(scenario: Scenario, model: VehicleModel) -> EcoMPCController:
+    mpc, fallback, eco = eco_settings(scenario, model)
+    case = scenario.case
+    fastest = max(case.speed_ref.y) * (1.0 + eco.band[1]) + 1.0
+    length = max(case.position0, 0.0) + case.duration * fastest + 2.0 * eco.lookahead
+    road = road_route(case.grade, length, case.speed_limit, scenario.name)
+    return EcoMPCController(model, mpc, fallback, eco, road, case.payload, tuple(sorted(set(case.speed_ref.y))))
+
+
 def _build_pi(scenario: Scenario, model: VehicleModel) -> PIController:
     return PIController(model, _pi_settings(scenario, model, scenario.controllers.get("pi", {}), scenario.case.comfort))
 
@@ -217,6 +283,7 @@ REGISTRY: dict[str, ControllerEntry] = {
     "mpc": ControllerEntry("mpc", _check_mpc_table, build=_build_mpc),
     "pi": ControllerEntry("pi", _check_pi_table, build=_build_pi),
     "lpf": ControllerEntry("lpf", lpf_settings, run_baseline=_run_lpf),
+    "eco": ControllerEntry("eco", _check_eco_table, build=_build_eco),
 }
 """The controllers by table name, in the order of :data:`speedmpc.scenarios.scenario.CONTROLLERS`."""
 FEEDBACK_CONTROLLERS = tuple(name for name, entry in REGISTRY.items() if entry.feedback)

@@ -263,6 +263,8 @@ class StageCosts:
         The grid speeds [m/s], the set speed among them.
     time : numpy.ndarray
         Time [s] of each transition ``(n, n)``, alike in every stage.
+    acceleration : numpy.ndarray
+        Uniform acceleration [m/s²] of each transition ``(n, n)``, alike in every stage.
     """
 
     def __init__(self, model: VehicleModel, route: Route, settings: OptimumSettings, step: float | None = None):
@@ -291,7 +293,7 @@ class StageCosts:
         self._evaluate = _affine_model(
             model, settings, sampled_speeds[self._velocity], ratios[self._gear_index], self._gear_index + 1
         )
-        self._need = (speeds[None, :] ** 2 - speeds[:, None] ** 2) / (2.0 * self.step)  # uniform over the stage
+        self.acceleration = (speeds[None, :] ** 2 - speeds[:, None] ** 2) / (2.0 * self.step)  # uniform over the stage
         self.time = 2.0 * self.step / (speeds[:, None] + speeds[None, :])
         self._weights = (self.step / 6.0, 4.0 * self.step / 6.0, self.step / 6.0)
         self._cache: dict[int, dict[str, np.ndarray]] = {}
@@ -330,8 +332,8 @@ class StageCosts:
             for at, v, weight in zip(self._at_points, self._point_speeds, self._weights):
                 a0, a1, ab, f0, f1, fb = (column[at] for column in columns)
                 with np.errstate(invalid="ignore", divide="ignore"):
-                    load = (self._need - a0) / (a1 - a0)
-                    brake = BRAKE_PROBE * (a0 - self._need) / (a0 - ab)
+                    load = (self.acceleration - a0) / (a1 - a0)
+                    brake = BRAKE_PROBE * (a0 - self.acceleration) / (a0 - ab)
                 driving = (load >= 0.0) & (load <= 1.0)
                 braking = (load < 0.0) & (brake <= reach)
                 if settings.gears == "schedule":

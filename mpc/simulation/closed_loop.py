@@ -104,7 +104,8 @@ class RunResult:
 
     ``kind`` says whether a controller drove the plant or a trajectory was costed on it.
     ``series`` holds :data:`SERIES` (``solver_status`` as strings, ``fallback`` and
-    ``deadline_miss`` as booleans, ``grade`` in rad) plus ``wheel_power``; ``metrics`` holds
+    ``deadline_miss`` as booleans, ``grade`` in rad) plus ``wheel_power`` and ``brake_power`` (the
+    service brakes' force times the speed) [W]; ``metrics`` holds
     :data:`speedmpc.mpc.simulation.metrics.METRIC_NAMES`. ``final`` is the state at the
     sample after the last one recorded, from which a later segment continues
     (only for a segment run with ``final_sample=False`` that did not fail, else ``None``).
@@ -326,6 +327,7 @@ class ClosedLoop:
             "solve_time": rows["solve_time"],
             "solver_status": np.array(statuses, dtype=object),
             "wheel_power": outputs["wheel_power"],
+            "brake_power": outputs["brake_force"] * rows["v"],
             "fallback": rows["fallback"].astype(bool),
             "deadline_miss": rows["deadline_miss"].astype(bool),
             "grade": rows["grade"],
