@@ -51,6 +51,7 @@ import casadi as ca
 import numpy as np
 
 from speedmpc.models.constants import AIR_DENSITY, GRAVITY
+from speedmpc.models.fuel_map import map_fuel_rate
 from speedmpc.models.gears import smooth_gear
 from speedmpc.models.params import VehicleParams
 from speedmpc.models.smooth_curve import SmoothCurve, fit_smooth_curve
@@ -228,7 +229,12 @@ def _forces(
     load_rate = (shift_factor * throttle - load) * (1.0 / eng.torque_time_constant)
     xdot = ca.vertcat(v, accel, load_rate)
 
-    fuel_power = load * (full_load + friction) * engine_speed / p.fuel.indicated_efficiency
+    indicated_torque = load * (full_load + friction)
+    if p.fuel.model == "bsfc_map":
+        fuel_rate = map_fuel_rate(p.fuel, engine_speed, indicated_torque, friction)
+    else:
+        fuel_rate = indicated_torque * engine_speed / p.fuel.indicated_efficiency / p.fuel.lower_heating_value
+        fuel_rate += p.fuel.idle_fuel_rate
     outputs = {
         "engine_speed": engine_speed,
         "engine_torque": engine_torque,
@@ -239,7 +245,7 @@ def _forces(
         "grade_force": grade_force,
         "brake_force": brake_force,
         "wheel_power": traction * v,
-        "fuel_rate": fuel_power / p.fuel.lower_heating_value + p.fuel.idle_fuel_rate,
+        "fuel_rate": fuel_rate,
         "acceleration": accel,
         "effective_mass": vehicle_mass,
     }

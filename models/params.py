@@ -170,9 +170,14 @@ class Brakes:
     """Brake force at full pedal [N], before the tyre-friction limit."""
 
 
+FUEL_MODELS = ("willans", "bsfc_map")
+"""Values of :attr:`Fuel.model`: the Willans line, or the BSFC map (:mod:`speedmpc.models.fuel_map`)."""
+
+
 @dataclass(frozen=True)
 class Fuel:
-    """Willans-type fuel model: fuel power = indicated power / indicated efficiency."""
+    """The fuel model: a Willans line (fuel power = indicated power / indicated efficiency, plus idle),
+    or a brake-specific fuel consumption map."""
 
     lower_heating_value: float
     """Lower heating value of the fuel [J/kg]."""
@@ -182,6 +187,14 @@ class Fuel:
     """Indicated efficiency of the engine [-]."""
     idle_fuel_rate: float
     """Fuel mass flow at idle [kg/s] (always burnt; overrun fuel cut is not modelled)."""
+    model: str = "willans"
+    """``"willans"`` (the line above) or ``"bsfc_map"`` (:mod:`speedmpc.models.fuel_map`)."""
+    bsfc_speeds: tuple[float, ...] | None = None
+    """Engine speeds [rad/s] of the BSFC map's rows, increasing."""
+    bsfc_torques: tuple[float, ...] | None = None
+    """Brake torques [N·m] of the BSFC map's columns, increasing, all > 0."""
+    bsfc: tuple[tuple[float, ...], ...] | None = None
+    """Brake-specific fuel consumption [kg/J], one row per speed, one column per torque."""
 
 
 @dataclass(frozen=True)

@@ -28,6 +28,7 @@ from speedmpc.models.constants import RPM
 from speedmpc.models.errors import VehicleFileError
 from speedmpc.models.files import bundled_names, bundled_or_given_path, read_toml
 from speedmpc.models.params import (
+    FUEL_MODELS,
     Body,
     Brakes,
     Driveline,
@@ -209,7 +210,7 @@ class _Field:
     shown in the vehicle-file reference; ``allowed_text`` states the value checks in words.
     """
 
-    kind: str  # "number", "numbers", "number_or_numbers" (one or a list), "text", "integer"
+    kind: str  # "number", "numbers", "number_or_numbers" (one or a list), "rows" (a list of lists), "text", "integer"
     unit: str = "-"
     scale: float = 1.0
     check: Callable[[object], str | None] | None = None
@@ -355,6 +356,23 @@ def _positive_list(v):
 
 
 _TC_ONLY = 'none; required with `device = "torque_converter"`, not allowed with `"clutch"`'
+_MAP_ONLY = 'none; required with `model = "bsfc_map"`'
+
+
+def _map_values(low: float, high: float):
+    """A check of a map's rows: each non-empty, all of one length, every value in ``[low, high]``."""
+    text = f"rows of equal length, every value in [{low:g}, {high:g}]"
+
+    @_allows(text)
+    def check(rows):
+        if len({len(row) for row in rows}) != 1:
+            return "must have rows of equal length"
+        if any(not low <= x <= high for row in rows for x in row):
+            return f"must all lie in [{low:g}, {high:g}]"
+        return None
+
+    return check
+
 
 SCHEMA: dict[str, dict[str, _Field]] = {
     "body": {
@@ -576,6 +594,43 @@ SCHEMA: dict[str, dict[str, _Field]] = {
             check=_between(0.0, 0.1),
             meaning="Fuel mass flow at idle, always burnt (overrun fuel cut is not modelled).",
         ),
+        "model": _Field(
+            "text",
+            choices=FUEL_MODELS,
+            required=False,
+            meaning="Fuel model: the Willans line above, or the BSFC map below.",
+            default_note='`"willans"`',
+        ),
+        "bsfc_speeds": _Field(
+            "numbers",
+            "rpm",
+            RPM,
+            check=_items(0.0, 25000.0, 100, _increasing(2)),
+            required=False,
+            meaning="Engine speeds of the BSFC map's rows.",
+            rule='with `bsfc_torques` and `bsfc`; required with `model = "bsfc_map"`',
+            default_note=_MAP_ONLY,
+        ),
+        "bsfc_torques": _Field(
+            "numbers",
+            "N m",
+            check=_items(1e-3, 1e5, 100, _increasing(2)),
+            required=False,
+            meaning="Brake torques of the BSFC map's columns (all > 0: the map is unbounded at zero torque).",
+            rule="with `bsfc_speeds` and `bsfc`",
+            default_note=_MAP_ONLY,
+        ),
+        "bsfc": _Field(
+            "rows",
+            "g/kWh",
+            1e-3 / 3.6e6,
+            check=_map_values(100.0, 2000.0),
+            required=False,
+            meaning="Brake-specific fuel consumption, one row per `bsfc_speeds` entry, one column per `bsfc_torques` "
+            "entry (bilinear between them, held beyond).",
+            rule="as many rows as `bsfc_speeds`, as many columns as `bsfc_torques`",
+            default_note=_MAP_ONLY,
+        ),
     },
 }
 """Sections and fields of a vehicle file: kind, file unit, SI scale, checks and meaning."""
@@ -588,7 +643,8 @@ SECTION_MEANINGS = {
     "launch": "How the vehicle starts from standstill (engine speed floored at idle).",
     "shifting": "Throttle-dependent shift schedule with hysteresis, and the shift process.",
     "brakes": "Service brakes.",
-    "fuel": "Willans-type fuel model: fuel power = indicated power / indicated efficiency.",
+    "fuel": "Fuel model: a Willans line (fuel power = indicated power / indicated efficiency, plus idle) or a "
+    "brake-specific fuel consumption map over engine speed and torque.",
 }
 """One line per section of :data:`SCHEMA` (all sections are required)."""
 
@@ -688,6 +744,23 @@ def parse_vehicle(raw: dict, path: str | Path = "<memory>") -> VehicleParams:
     return params
 
 
+def with_fuel_model(params: VehicleParams, model: str) -> VehicleParams:
+    """The vehicle with ``[fuel] model`` replaced by ``model`` (one of :data:`FUEL_MODELS`).
+
+    Raises
+    ------
+    VehicleFileError
+        Naming the vehicle file's ``fuel.model`` if ``model`` is unknown or its map is missing.
+    """
+    if model not in FUEL_MODELS:
+        raise VehicleFileError(params.source_file, "fuel.model", model, f"must be one of {list(FUEL_MODELS)}")
+    if model == "bsfc_map" and params.fuel.bsfc is None:
+        raise VehicleFileError(
+            params.source_file, "fuel.model", model, "needs the file's BSFC map (bsfc_speeds, bsfc_torques, bsfc)"
+        )
+    return params.with_changes(fuel={"model": model})
+
+
 def consistency_problem(p: VehicleParams) -> tuple[str, object, str] | None:
     """First cross-field inconsistency of a parameter set, as ``(field, value, allowed)``.
 
@@ -736,6 +809,9 @@ def consistency_problem(p: VehicleParams) -> tuple[str, object, str] | None:
         for name in ("speed_ratio", "torque_ratio"):
             if getattr(lau, name):
                 return f"launch.{name}", list(getattr(lau, name)), "only allowed with device = 'torque_converter'"
+    problem = _fuel_map_problem(p)
+    if problem:
+        return problem
     up, down = s.upshift_speed, s.downshift_speed
     if up[0] <= e.idle_speed:
         return "shifting.upshift_speed", [rpm(x) for x in up], f"must lie above idle ({rpm(e.idle_speed)} rpm)"
@@ -772,6 +848,29 @@ def consistency_problem(p: VehicleParams) -> tuple[str, object, str] | None:
             "tyres.undriven_inertia_fraction",
             p.tyres.undriven_inertia_fraction,
             "must be 0 when driven_axle = 'all' (no wheel is undriven)",
+        )
+    return None
+
+
+def _fuel_map_problem(p: VehicleParams) -> tuple[str, object, str] | None:
+    """The BSFC map's fields: all three or none, required by ``model = "bsfc_map"``, of matching shapes."""
+    f = p.fuel
+    given = {name: getattr(f, name) for name in ("bsfc_speeds", "bsfc_torques", "bsfc")}
+    missing = [name for name, value in given.items() if value is None]
+    if f.model == "bsfc_map" and missing:
+        return f"fuel.{missing[0]}", None, "is required with model = 'bsfc_map'"
+    if missing and len(missing) < 3:
+        return f"fuel.{missing[0]}", None, "is required with the other BSFC map fields"
+    if missing:
+        return None
+    if len(f.bsfc) != len(f.bsfc_speeds):
+        rows = len(f.bsfc_speeds)
+        return "fuel.bsfc", f"{len(f.bsfc)} rows", f"must have one row per fuel.bsfc_speeds entry ({rows})"
+    if len(f.bsfc[0]) != len(f.bsfc_torques):
+        return (
+            "fuel.bsfc",
+            f"{len(f.bsfc[0])} columns",
+            f"must have one column per fuel.bsfc_torques entry ({len(f.bsfc_torques)})",
         )
     return None
 
@@ -850,6 +949,14 @@ def _entry(entry, spec: _Field, dotted: str, path) -> tuple[object, Provenance]:
             what = "a finite number" if spec.kind == "number" else "a finite number or a list of finite numbers"
             raise VehicleFileError(path, dotted, value, f"must be {what} (in {spec.unit})")
         converted = float(value)
+    elif spec.kind == "rows":
+        rows_ok = isinstance(value, list) and bool(value)
+        rows_ok = rows_ok and all(isinstance(row, list) and row and all(_number(x) for x in row) for row in value)
+        if not rows_ok:
+            raise VehicleFileError(
+                path, dotted, value, f"must be a list of rows, each a non-empty list of finite numbers (in {spec.unit})"
+            )
+        converted = tuple(tuple(float(x) for x in row) for row in value)
     else:
         if not isinstance(value, list) or not all(_number(x) for x in value):
             raise VehicleFileError(path, dotted, value, f"must be a list of finite numbers (in {spec.unit})")
@@ -880,6 +987,8 @@ def _entry(entry, spec: _Field, dotted: str, path) -> tuple[object, Provenance]:
         _check_thesis_value(entry["thesis_value"], basis, spec, f"{dotted}.thesis_value", path)
     if isinstance(converted, float):
         converted *= spec.scale
+    elif spec.kind == "rows":
+        converted = tuple(tuple(x * spec.scale for x in row) for row in converted)
     elif isinstance(converted, tuple):
         converted = tuple(x * spec.scale for x in converted)
     return converted, Provenance(source, basis, entry.get("thesis_value"), allowed_range)

@@ -465,7 +465,7 @@ def test_engine_speeds_are_converted_from_rpm_to_rad_per_s(name):
     params, raw = load_vehicle(name), _raw(name)
     for section, fields in SCHEMA.items():
         for key, spec in fields.items():
-            if spec.unit != "rpm":
+            if spec.unit != "rpm" or key not in raw[section]:  # an optional field the file leaves out
                 continue
             file_value = raw[section][key]["value"]
             loaded = getattr(getattr(params, section), key)

@@ -249,7 +249,11 @@ def vehicle_page() -> str:
         lines += [f"## `[{section}]`", "", SECTION_MEANINGS[section], ""]
         rows = []
         for key, spec in fields.items():
-            names = {"numbers": "list of numbers", "number_or_numbers": "number or list of numbers"}
+            names = {
+                "numbers": "list of numbers",
+                "number_or_numbers": "number or list of numbers",
+                "rows": "list of rows (lists of numbers)",
+            }
             kind = names.get(spec.kind, spec.kind)
             allowed = f"{kind}, {spec.allowed_text}" if spec.allowed_text else kind
             rows.append([f"`{section}.{key}`", spec.meaning, spec.unit, allowed, spec.default_text])

@@ -143,7 +143,7 @@ def _sumo(subparsers) -> None:
     sumo.add_argument("scenario", help="bundled scenario name (see 'speedmpc list') or path to a scenario file")
     sumo.add_argument("--net", metavar="FILE", help="SUMO network with edges 'ego' and 'reference' (default: bundled)")
     sumo.add_argument("--sumocfg", metavar="FILE", help="SUMO configuration (its network and traffic) instead of --net")
-    sumo.add_argument("--controller", metavar="NAME", help="mpc or pi (default: the scenario's mpc, else its pi)")
+    sumo.add_argument("--controller", metavar="NAME", help="mpc, pi or eco (default: the scenario's mpc, else its pi)")
     sumo.add_argument("--duration", metavar="SECONDS", help="simulated time (default: the scenario's)")
     sumo.add_argument("--gui", action="store_true", help="run sumo-gui instead of headless SUMO (needs a display)")
     sumo.add_argument("--out", metavar="DIR", help="output folder (default: results/sumo/<scenario>)")
@@ -175,6 +175,11 @@ def _optimum(subparsers) -> None:
         default="schedule",
         help="gears the shift schedule holds, or any gear between idle and cut-off (default: %(default)s)",
     )
+    optimum.add_argument(
+        "--fuel-model",
+        choices=("willans", "bsfc_map"),
+        help="fuel model instead of the vehicle file's: its Willans line or its BSFC map",
+    )
     optimum.add_argument("--distance-step", default="50", metavar="M", help="stage length (default: %(default)s)")
     optimum.add_argument("--speed-step", default="0.1", metavar="MPS", help="speed grid step (default: %(default)s)")
     optimum.add_argument(
@@ -196,7 +201,15 @@ def _eco(subparsers) -> None:
     )
     eco.add_argument("--routes", metavar="LIST", help="comma-separated subset of the study's routes (default: all)")
     eco.add_argument("--no-pareto", action="store_true", help="skip the sweep of the time weight")
-    eco.add_argument("--out", default="results/eco", metavar="DIR", help="output folder (default: %(default)s)")
+    eco.add_argument(
+        "--fuel-model",
+        choices=("willans", "bsfc_map"),
+        default="willans",
+        help="the vehicles' fuel model: their Willans line or their BSFC map (default: %(default)s)",
+    )
+    eco.add_argument(
+        "--out", metavar="DIR", help="output folder (default: results/eco, results/eco_bsfc_map with the map)"
+    )
     eco.set_defaults(handler=Handler("eco", "eco_command"))
 
 

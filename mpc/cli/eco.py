@@ -18,13 +18,18 @@ def eco_command(args) -> int:
     for name in chosen:
         if name not in names:
             raise SpeedmpcError(f"--routes: unknown route {name!r}; the study's routes are {names}")
-    out = Path(args.out)
+    out = Path(args.out or ("results/eco" if args.fuel_model == "willans" else f"results/eco_{args.fuel_model}"))
     start = time.perf_counter()
     with OutputFolder(out, "eco"):
-        cases = [run_case(case, report, pareto=not args.no_pareto) for case in CASES if case.route in chosen]
+        cases = [
+            run_case(case, report, pareto=not args.no_pareto, fuel_model=args.fuel_model)
+            for case in CASES
+            if case.route in chosen
+        ]
         from speedmpc.mpc.reporting.eco import write_eco
 
         settings = {
+            "fuel_model": args.fuel_model,
             "sample_time_s": SAMPLE_TIME,
             "trip_time_tolerance_s": TRIP_TIME_TOLERANCE,
             "pareto_factors": list(PARETO_FACTORS) if not args.no_pareto else [],

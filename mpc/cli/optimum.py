@@ -9,7 +9,7 @@ from pathlib import Path
 from speedmpc.models.constants import KMH
 from speedmpc.models.dynamics import build_vehicle
 from speedmpc.models.errors import SettingError, SpeedmpcError
-from speedmpc.models.vehicle_file import load_vehicle
+from speedmpc.models.vehicle_file import load_vehicle, with_fuel_model
 from speedmpc.mpc.atomic import OutputFolder
 from speedmpc.mpc.cli.progress import report
 from speedmpc.mpc.eco.optimum import OptimumSettings, fuel_optimum
@@ -45,6 +45,8 @@ def optimum_command(args) -> int:
     """Solve the optimum (and on halved grids with ``--check-grid``) and write its files; return the exit status."""
     route = load_route(args.route)
     params = load_vehicle(args.vehicle)
+    if args.fuel_model:
+        params = with_fuel_model(params, args.fuel_model)
     out = Path(args.out or f"results/optimum/{route.name}")
     settings = {
         "set_speed": number_option(args.set_speed_kmh, "--set-speed-kmh", 0.0, 300.0, "km/h") * KMH,

@@ -8,9 +8,10 @@ even a closed throttle is too much, by the brakes. Fuel rate, acceleration and b
 come from the vehicle model's own CasADi ``outputs`` function at the stage's mean grade: at a
 fixed speed the model is affine in the load and in the brake pedal (engine load = throttle,
 the steady state of the torque lag), so two evaluations per gear give the load and the fuel
-rate of any required acceleration. A stage's fuel ``∫ rate / v ds`` and braking energy are
-integrated by Simpson's rule at its start, middle and end speeds, its time is exact
-(``2 Δs / (v_i + v_j)``). The gear is a decision of each stage (free shifts, no
+rate of any required acceleration (a BSFC map's fuel rate is not affine in the load: it is
+sampled at :data:`MAP_LOAD_SAMPLES` loads and interpolated linearly between them). A stage's
+fuel ``∫ rate / v ds`` and braking energy are integrated by Simpson's rule at its start,
+middle and end speeds, its time is exact (``2 Δs / (v_i + v_j)``). The gear is a decision of each stage (free shifts, no
 interruption), among the gears the vehicle's shift schedule holds at that speed and throttle
 (or, with ``gears="free"``, among all), which makes the result a bound for a vehicle that
 follows its schedule.
@@ -38,6 +39,8 @@ from speedmpc.scenarios.routes import Route
 
 BRAKE_PROBE = 0.1
 """Brake pedal at which the model's brake force is sampled (inside its linear range) [-]."""
+MAP_LOAD_SAMPLES = 21
+"""Engine loads (0 to 1) at which a stage samples the fuel rate of a BSFC map."""
 BISECTION_STEPS = 60
 """Bisection steps on the time weight (its bracket shrinks by 2^-60)."""
 GEAR_CHOICES = ("schedule", "free")
@@ -330,7 +333,8 @@ class StageCosts:
             fuel, braking_energy = np.zeros((n, n)), np.zeros((n, n))
             loads, brakes = [], []
             for at, v, weight in zip(self._at_points, self._point_speeds, self._weights):
-                a0, a1, ab, f0, f1, fb = (column[at] for column in columns)
+                a0, a1, ab, fb, *fuel_at = (column[at] for column in columns)
+                f0 = fuel_at[0]
                 with np.errstate(invalid="ignore", divide="ignore"):
                     load = (self.acceleration - a0) / (a1 - a0)
                     brake = BRAKE_PROBE * (a0 - self.acceleration) / (a0 - ab)
@@ -341,7 +345,7 @@ class StageCosts:
                     held = _schedule_holds(p, g + 1, engine, np.where(driving, load, 0.0))
                     driving &= held
                     braking &= held
-                rate = np.where(driving, f0 + load * (f1 - f0), np.where(braking, f0, np.inf))
+                rate = np.where(driving, _at_load(fuel_at, load), np.where(braking, f0, np.inf))
                 fuel += weight * rate / v
                 braking_energy += weight * np.where(braking, fb * brake / BRAKE_PROBE, 0.0)
                 loads.append(np.where(driving, load, 0.0))
@@ -401,26 +405,42 @@ def _schedule_holds(params, gear: int, engine_speed, throttle):
     return (gear >= params.launch.start_gear) & above & below
 
 
-def _affine_model(model: VehicleModel, settings: OptimumSettings, speed, ratio, gear):
-    """``evaluate(grade)``: the model at the points ``(speed, ratio, gear)`` at closed and full load and at the
-    brake probe, compiled to C once and mapped over the points.
+def fuel_loads(model: VehicleModel) -> np.ndarray:
+    """Engine loads at which the stages sample the fuel rate: closed and full for the Willans line (affine in
+    the load), :data:`MAP_LOAD_SAMPLES` evenly spaced for a BSFC map (piecewise linear between them)."""
+    return np.array([0.0, 1.0]) if model.params.fuel.model == "willans" else np.linspace(0.0, 1.0, MAP_LOAD_SAMPLES)
 
-    ``evaluate`` returns accelerations ``a0, a1, ab`` [m/s²], fuel rates ``f0, f1`` [kg/s] and
-    the brake force at the probe ``fb`` [N] (at load 0), each an array over the points.
+
+def _at_load(fuel_at: list[np.ndarray], load: np.ndarray) -> np.ndarray:
+    """The fuel rate at ``load`` interpolated linearly between the samples at :func:`fuel_loads`."""
+    pieces = len(fuel_at) - 1
+    position = np.clip(np.nan_to_num(load), 0.0, 1.0) * pieces
+    index = np.minimum(np.floor(position), pieces - 1).astype(int)
+    stacked = np.stack(fuel_at)
+    low = np.take_along_axis(stacked, index[None], axis=0)[0]
+    high = np.take_along_axis(stacked, index[None] + 1, axis=0)[0]
+    return low + (position - index) * (high - low)
+
+
+def _affine_model(model: VehicleModel, settings: OptimumSettings, speed, ratio, gear):
+    """``evaluate(grade)``: the model at the points ``(speed, ratio, gear)`` at closed and full load, at the
+    brake probe and at the fuel loads, compiled to C once and mapped over the points.
+
+    ``evaluate`` returns accelerations ``a0, a1, ab`` [m/s²], the brake force at the probe ``fb`` [N]
+    (at load 0), and the fuel rates [kg/s] at :func:`fuel_loads`, each an array over the points.
     """
     names = model.output_names
     v, r, g, grade = (ca.SX.sym(name) for name in ("speed", "ratio", "gear", "grade"))
     d = ca.vertcat(grade, settings.headwind, settings.payload)
-    picked = []
-    for load, brake, outputs in (
-        (0.0, 0.0, ("acceleration", "fuel_rate")),
-        (1.0, 0.0, ("acceleration", "fuel_rate")),
-        (0.0, BRAKE_PROBE, ("acceleration", "brake_force")),
-    ):
+
+    def output(load: float, brake: float, name: str):
         values = model.outputs(ca.vertcat(0.0, v, load), ca.vertcat(load, brake), d, r, 1.0, g)
-        picked += [values[names.index(name)] for name in outputs]
-    a0, f0, a1, f1, ab, fb = picked
-    samples = ca.Function("dp_stage_samples", [v, r, g, grade], [ca.vertcat(a0, a1, ab, f0, f1, fb)])
+        return values[names.index(name)]
+
+    a0, a1 = output(0.0, 0.0, "acceleration"), output(1.0, 0.0, "acceleration")
+    ab, fb = output(0.0, BRAKE_PROBE, "acceleration"), output(0.0, BRAKE_PROBE, "brake_force")
+    fuel = [output(float(load), 0.0, "fuel_rate") for load in fuel_loads(model)]
+    samples = ca.Function("dp_stage_samples", [v, r, g, grade], [ca.vertcat(a0, a1, ab, fb, *fuel)])
     compiled = compile_functions([samples], "dp_stage_samples")["dp_stage_samples"]
     mapped = NumpyCall(compiled.map(len(speed)))
     fixed = (

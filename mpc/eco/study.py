@@ -15,13 +15,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from speedmpc.models.constants import KMH
 from speedmpc.models.dynamics import VehicleModel, build_vehicle
-from speedmpc.models.vehicle_file import load_vehicle
+from speedmpc.models.vehicle_file import load_vehicle, with_fuel_model
 from speedmpc.mpc.controllers.registry import REGISTRY
 from speedmpc.mpc.eco.optimum import Optimum, OptimumSettings, fuel_optimum
 from speedmpc.mpc.eco.planner import EcoSettings
@@ -91,8 +91,9 @@ class Trip:
     result: RunResult
 
 
-def case_scenario(case: EcoCase, route: Route, controllers: dict[str, dict]) -> Scenario:
-    """The closed-loop scenario of a case: the route from its start, at the set speed, long enough to finish it."""
+def case_scenario(case: EcoCase, route: Route, controllers: dict[str, dict], fuel_model: str = "willans") -> Scenario:
+    """The closed-loop scenario of a case: the route from its start, at the set speed, long enough to finish it,
+    the vehicle with ``fuel_model`` (:data:`speedmpc.models.params.FUEL_MODELS`)."""
     band_low = EcoSettings().band[0]
     duration = math.ceil(route.length / (case.set_speed * (1.0 + band_low)) + 30.0)
     raw = {
@@ -106,7 +107,8 @@ def case_scenario(case: EcoCase, route: Route, controllers: dict[str, dict]) -> 
         "road": {"route": case.route},
         "controllers": controllers,
     }
-    return parse_scenario(raw, f"<eco study: {case.name}>")
+    scenario = parse_scenario(raw, f"<eco study: {case.name}>")
+    return replace(scenario, vehicle=with_fuel_model(scenario.vehicle, fuel_model))
 
 
 def trip_figures(result: RunResult, length: float, scenario: Scenario, model: VehicleModel) -> dict:
@@ -163,8 +165,9 @@ def trip_figures(result: RunResult, length: float, scenario: Scenario, model: Ve
 
 
 def drive(case: EcoCase, route: Route, model: VehicleModel, name: str, settings: dict | None = None) -> Trip:
-    """One closed loop of controller ``name`` (``"pi"``, ``"mpc"`` or ``"eco"``, with its table ``settings``)."""
-    scenario = case_scenario(case, route, {name: dict(settings or {}), "pi": {}})
+    """One closed loop of controller ``name`` (``"pi"``, ``"mpc"`` or ``"eco"``, with its table ``settings``)
+    on ``model`` (whose fuel model the scenario's vehicle takes)."""
+    scenario = case_scenario(case, route, {name: dict(settings or {}), "pi": {}}, model.params.fuel.model)
     controller = REGISTRY[name].build(scenario, model)
     result = run_closed_loop(model, controller, scenario.case)
     figures = trip_figures(result, route.length, scenario, model)
@@ -250,8 +253,11 @@ def _next_weight(tried: list[tuple[float, Trip]], aim: float) -> float:
     return math.exp(x + (math.log(2.0) if slower else -math.log(2.0)))
 
 
-def run_case(case: EcoCase, report: Callable[[str], None] | None = None, pareto: bool = True) -> dict:
-    """Every run of one case; returns its entry of ``eco.json`` and the series and profiles for its figures.
+def run_case(
+    case: EcoCase, report: Callable[[str], None] | None = None, pareto: bool = True, fuel_model: str = "willans"
+) -> dict:
+    """Every run of one case with the vehicle's ``fuel_model``; returns its entry of ``eco.json`` and the series
+    and profiles for its figures.
 
     Returns
     -------
@@ -261,7 +267,7 @@ def run_case(case: EcoCase, report: Callable[[str], None] | None = None, pareto:
     """
     say = report or (lambda _: None)
     route = load_route(case.route)
-    params = load_vehicle(case.vehicle)
+    params = with_fuel_model(load_vehicle(case.vehicle), fuel_model)
     model = build_vehicle(params)
     say(f"{case.name}: {params.name}, {route.length / 1000:.1f} km at {case.set_speed / KMH:g} km/h")
     pi = drive(case, route, model, "pi")
@@ -279,7 +285,7 @@ def run_case(case: EcoCase, report: Callable[[str], None] | None = None, pareto:
     weight, eco, tuning = tune_time_weight(eco_run, target, dp.time_weight, say)
     eco_time = eco.figures["trip_time_s"]
     at_eco = fuel_optimum(model, route, OptimumSettings(case.set_speed, base.band, eco_time, payload=case.payload))
-    comfort = case_scenario(case, route, {"pi": {}}).case.comfort
+    comfort = case_scenario(case, route, {"pi": {}}, fuel_model).case.comfort
     summary = {
         "route": case.route,
         "vehicle": case.vehicle,
@@ -287,6 +293,7 @@ def run_case(case: EcoCase, report: Callable[[str], None] | None = None, pareto:
         "route_length_km": route.length / 1000.0,
         "set_speed_kmh": case.set_speed / KMH,
         "payload_kg": case.payload,
+        "fuel_model": fuel_model,
         "band_pct": [100.0 * b for b in base.band],
         "pi": pi.figures,
         "mpc": mpc.figures,
