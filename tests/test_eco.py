@@ -15,7 +15,14 @@ from speedmpc.mpc.cli import main
 from speedmpc.mpc.controllers.registry import REGISTRY, check_controller_tables
 from speedmpc.mpc.eco.optimum import OptimumSettings, fuel_optimum
 from speedmpc.mpc.eco.planner import EcoPlanner, EcoSettings
-from speedmpc.mpc.eco.study import TRIP_TIME_TOLERANCE, EcoCase, Trip, trip_figures, tune_time_weight
+from speedmpc.mpc.eco.study import (
+    TRIP_TIME_TOLERANCE,
+    EcoCase,
+    RouteNotFinished,
+    Trip,
+    trip_figures,
+    tune_time_weight,
+)
 from speedmpc.mpc.simulation.closed_loop import run_closed_loop
 from speedmpc.scenarios.errors import ScenarioFileError
 from speedmpc.scenarios.routes import parse_route
@@ -136,7 +143,7 @@ def test_trip_figures_of_a_steady_cruise_are_distance_over_speed_and_rate_times_
     rate = float(np.median(run.series["fuel_rate"]))
     assert figures["fuel_kg"] == pytest.approx(rate * figures["trip_time_s"], rel=2e-3)
     assert figures["braking_energy_kwh"] == 0.0 and figures["shifts"] == 0
-    with pytest.raises(RuntimeError, match="did not finish the route"):
+    with pytest.raises(RouteNotFinished, match="test.toml: pi did not finish the route"):
         trip_figures(run, 1e6, scenario, truck)
 
 
@@ -207,3 +214,16 @@ def test_eco_cli_writes_the_study_for_a_route(capsys, tmp_path):
         assert math.isfinite(case["eco"][key])
     assert (out / "truck_flat_highway.png").exists()
     assert EcoCase("truck_flat_highway", "truck", SET_SPEED).name == "truck_flat_highway"
+
+
+def test_a_run_that_does_not_finish_ends_the_command_in_one_line_and_writes_nothing(capsys, tmp_path, monkeypatch):
+    import speedmpc.mpc.cli.eco as command
+
+    def failing(case, *args, **kwargs):
+        raise RouteNotFinished(f"<eco study: {case.route}>: eco did not finish the route (30000 m): failed at 12 m")
+
+    monkeypatch.setattr(command, "run_case", failing)
+    assert main(["eco", "--routes", "truck_flat_highway", "--out", str(tmp_path / "eco")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "did not finish the route" in err[0]
+    assert not (tmp_path / "eco").exists()

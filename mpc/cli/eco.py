@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import sys
 import time
 from pathlib import Path
 
 from speedmpc.models.errors import SpeedmpcError
 from speedmpc.mpc.atomic import OutputFolder
 from speedmpc.mpc.cli.progress import report
-from speedmpc.mpc.eco.study import CASES, PARETO_FACTORS, SAMPLE_TIME, TRIP_TIME_TOLERANCE, run_case
+from speedmpc.mpc.eco.study import CASES, PARETO_FACTORS, SAMPLE_TIME, TRIP_TIME_TOLERANCE, RouteNotFinished, run_case
+from speedmpc.mpc.reporting.eco import write_eco
 
 
 def eco_command(args) -> int:
@@ -20,21 +22,23 @@ def eco_command(args) -> int:
             raise SpeedmpcError(f"--routes: unknown route {name!r}; the study's routes are {names}")
     out = Path(args.out or ("results/eco" if args.fuel_model == "willans" else f"results/eco_{args.fuel_model}"))
     start = time.perf_counter()
-    with OutputFolder(out, "eco"):
-        cases = [
-            run_case(case, report, pareto=not args.no_pareto, fuel_model=args.fuel_model)
-            for case in CASES
-            if case.route in chosen
-        ]
-        from speedmpc.mpc.reporting.eco import write_eco
-
-        settings = {
-            "fuel_model": args.fuel_model,
-            "sample_time_s": SAMPLE_TIME,
-            "trip_time_tolerance_s": TRIP_TIME_TOLERANCE,
-            "pareto_factors": list(PARETO_FACTORS) if not args.no_pareto else [],
-        }
-        paths = write_eco(out, cases, settings)
+    settings = {
+        "fuel_model": args.fuel_model,
+        "sample_time_s": SAMPLE_TIME,
+        "trip_time_tolerance_s": TRIP_TIME_TOLERANCE,
+        "pareto_factors": list(PARETO_FACTORS) if not args.no_pareto else [],
+    }
+    try:
+        with OutputFolder(out, "eco"):  # a failure leaves the previous output as it was
+            cases = [
+                run_case(case, report, pareto=not args.no_pareto, fuel_model=args.fuel_model)
+                for case in CASES
+                if case.route in chosen
+            ]
+            paths = write_eco(out, cases, settings)
+    except RouteNotFinished as exc:
+        print(f"speedmpc: run failed: {exc}", file=sys.stderr)
+        return 1
     for case in cases:
         s = case["summary"]
         saved = s["fuel_vs_pi_pct"]

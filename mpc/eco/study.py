@@ -21,6 +21,7 @@ import numpy as np
 
 from speedmpc.models.constants import KMH
 from speedmpc.models.dynamics import VehicleModel, build_vehicle
+from speedmpc.models.errors import SpeedmpcError
 from speedmpc.models.vehicle_file import load_vehicle, with_fuel_model
 from speedmpc.mpc.controllers.registry import REGISTRY
 from speedmpc.mpc.eco.optimum import Optimum, OptimumSettings, fuel_optimum
@@ -29,6 +30,10 @@ from speedmpc.mpc.simulation.closed_loop import RunResult, run_closed_loop
 from speedmpc.mpc.simulation.metrics import COMFORT_TOLERANCE, compute_metrics
 from speedmpc.scenarios.routes import Route, load_route
 from speedmpc.scenarios.scenario import Scenario, parse_scenario
+
+
+class RouteNotFinished(SpeedmpcError, RuntimeError):
+    """A closed loop of the study failed or did not reach the route's end."""
 
 
 @dataclass(frozen=True)
@@ -116,13 +121,16 @@ def trip_figures(result: RunResult, length: float, scenario: Scenario, model: Ve
 
     Raises
     ------
-    RuntimeError
+    RouteNotFinished
         If the run failed or did not reach the route's end.
     """
     series = result.series
     s, t = series["s"], series["t"]
     if not result.success or s[-1] < length:
-        raise RuntimeError(f"{result.controller} did not finish the route: {result.status} {result.message}".strip())
+        raise RouteNotFinished(
+            f"{scenario.path}: {result.controller} did not finish the route ({length:g} m): "
+            f"{result.status} at {s[-1]:.0f} m {result.message}".strip()
+        )
     end = int(np.searchsorted(s, length))
     fraction = (length - s[end - 1]) / (s[end] - s[end - 1])
     cut = {key: np.asarray(value)[: end + 1] for key, value in series.items()}
