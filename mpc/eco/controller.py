@@ -23,10 +23,11 @@ from speedmpc.mpc.controllers.pi.controller import PISettings
 from speedmpc.mpc.eco.planner import EcoPlanner, EcoSettings
 from speedmpc.scenarios.routes import Route
 
-TRACKING_DEFAULTS = {"w_rate": 20.0}
+TRACKING_DEFAULTS = {"w_rate": 20.0, "solver": "rti"}
 """The tracking MPC's settings under the eco planner unless a scenario sets them: the plan moves in
 steps of the speed grid from stage to stage, and a heavier weight on effort changes (20 against
-the tracking MPC's 2) follows it with a steadier pedal instead of chasing every step."""
+the tracking MPC's 2) follows it with a steadier pedal instead of chasing every step; the smooth
+plan needs no converged SQP, and the real-time iteration bounds the step."""
 
 
 class EcoMPCController(Controller):
