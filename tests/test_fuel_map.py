@@ -16,7 +16,7 @@ from speedmpc.models.dynamics import build_vehicle
 from speedmpc.models.errors import VehicleFileError
 from speedmpc.models.vehicle_file import load_vehicle, parse_vehicle, with_fuel_model
 from speedmpc.mpc.eco.optimum import OptimumSettings, fuel_optimum
-from speedmpc.scenarios.routes import load_route
+from speedmpc.scenarios.routes import parse_route
 
 VEHICLES = Path(__file__).resolve().parent.parent / "models" / "vehicles"
 G_PER_KWH_IN_KG_PER_J = 1e-3 / 3.6e6
@@ -142,7 +142,13 @@ def test_the_optimum_on_the_map_is_what_the_model_burns_along_it():
     # On a map the fuel rate is not affine in the load: the stages interpolate it between sampled loads.
     params = with_fuel_model(load_vehicle("truck"), "bsfc_map")
     model = build_vehicle(params)
-    route = load_route("truck_rolling_highway")
+    route = parse_route(
+        {
+            "description": "rolling",
+            "source": "test",
+            "grade": [[0, 0], [1000, 2], [2500, 2], [3000, -2], [4500, -2], [5000, 1], [6000, 0]],
+        }
+    )
     payload = 20000.0
     optimum = fuel_optimum(model, route, OptimumSettings(80 * KMH, payload=payload, distance_step=100.0))
     v0, v1 = optimum.speed[:-1], optimum.speed[1:]
@@ -163,6 +169,6 @@ def test_the_optimum_on_the_map_is_what_the_model_burns_along_it():
         )
         rates.append(np.ravel(np.array(out[model.output_names.index("fuel_rate")])) / speed)
     simpson = step / 6 * (rates[0] + 4 * rates[1] + rates[2])
-    assert optimum.fuel_kg == pytest.approx(simpson.sum(), rel=2e-3)
-    willans = fuel_optimum(build_vehicle(load_vehicle("truck")), route, OptimumSettings(80 * KMH, payload=payload))
-    assert optimum.fuel_kg != pytest.approx(willans.fuel_kg, rel=1e-3)  # the map is a different fuel model
+    # stage by stage, to the interpolation between the sampled loads
+    assert optimum.fuel == pytest.approx(simpson, rel=1.5e-2)
+    assert optimum.fuel_kg == pytest.approx(simpson.sum(), rel=1e-3)

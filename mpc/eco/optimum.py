@@ -9,7 +9,7 @@ come from the vehicle model's own CasADi ``outputs`` function at the stage's mea
 fixed speed the model is affine in the load and in the brake pedal (engine load = throttle,
 the steady state of the torque lag), so two evaluations per gear give the load and the fuel
 rate of any required acceleration (a BSFC map's fuel rate is not affine in the load: it is
-sampled at :data:`MAP_LOAD_SAMPLES` loads and interpolated linearly between them). A stage's
+sampled at the loads :data:`MAP_LOADS` and interpolated linearly between them). A stage's
 fuel ``∫ rate / v ds`` and braking energy are integrated by Simpson's rule at its start,
 middle and end speeds, its time is exact (``2 Δs / (v_i + v_j)``). The gear is a decision of each stage (free shifts, no
 interruption), among the gears the vehicle's shift schedule holds at that speed and throttle
@@ -39,8 +39,9 @@ from speedmpc.scenarios.routes import Route
 
 BRAKE_PROBE = 0.1
 """Brake pedal at which the model's brake force is sampled (inside its linear range) [-]."""
-MAP_LOAD_SAMPLES = 21
-"""Engine loads (0 to 1) at which a stage samples the fuel rate of a BSFC map."""
+MAP_LOADS = np.concatenate([np.linspace(0.0, 0.2, 21), np.linspace(0.2, 1.0, 17)[1:]])
+"""Engine loads at which a stage samples the fuel rate of a BSFC map: every 0.01 up to 0.2, where the
+rate bends at the map's lowest torque, every 0.05 above."""
 BISECTION_STEPS = 60
 """Bisection steps on the time weight (its bracket shrinks by 2^-60)."""
 GEAR_CHOICES = ("schedule", "free")
@@ -293,6 +294,7 @@ class StageCosts:
             raise SettingError("fuel_optimum", "set_speed", settings.set_speed, "no gear holds the engine speed there")
         self._velocity, self._gear_index = np.nonzero(usable)
         self._n_sampled = len(sampled_speeds)
+        self._fuel_loads = fuel_loads(model)
         self._evaluate = _affine_model(
             model, settings, sampled_speeds[self._velocity], ratios[self._gear_index], self._gear_index + 1
         )
@@ -345,7 +347,7 @@ class StageCosts:
                     held = _schedule_holds(p, g + 1, engine, np.where(driving, load, 0.0))
                     driving &= held
                     braking &= held
-                rate = np.where(driving, _at_load(fuel_at, load), np.where(braking, f0, np.inf))
+                rate = np.where(driving, _at_load(self._fuel_loads, fuel_at, load), np.where(braking, f0, np.inf))
                 fuel += weight * rate / v
                 braking_energy += weight * np.where(braking, fb * brake / BRAKE_PROBE, 0.0)
                 loads.append(np.where(driving, load, 0.0))
@@ -407,19 +409,18 @@ def _schedule_holds(params, gear: int, engine_speed, throttle):
 
 def fuel_loads(model: VehicleModel) -> np.ndarray:
     """Engine loads at which the stages sample the fuel rate: closed and full for the Willans line (affine in
-    the load), :data:`MAP_LOAD_SAMPLES` evenly spaced for a BSFC map (piecewise linear between them)."""
-    return np.array([0.0, 1.0]) if model.params.fuel.model == "willans" else np.linspace(0.0, 1.0, MAP_LOAD_SAMPLES)
+    the load), :data:`MAP_LOADS` for a BSFC map (piecewise linear between them)."""
+    return np.array([0.0, 1.0]) if model.params.fuel.model == "willans" else MAP_LOADS
 
 
-def _at_load(fuel_at: list[np.ndarray], load: np.ndarray) -> np.ndarray:
-    """The fuel rate at ``load`` interpolated linearly between the samples at :func:`fuel_loads`."""
-    pieces = len(fuel_at) - 1
-    position = np.clip(np.nan_to_num(load), 0.0, 1.0) * pieces
-    index = np.minimum(np.floor(position), pieces - 1).astype(int)
+def _at_load(loads: np.ndarray, fuel_at: list[np.ndarray], load: np.ndarray) -> np.ndarray:
+    """The fuel rate at ``load`` interpolated linearly between the samples ``fuel_at`` at ``loads``."""
+    held = np.clip(np.nan_to_num(load), 0.0, 1.0)
+    index = np.clip(np.searchsorted(loads, held, side="right") - 1, 0, len(loads) - 2)
     stacked = np.stack(fuel_at)
     low = np.take_along_axis(stacked, index[None], axis=0)[0]
     high = np.take_along_axis(stacked, index[None] + 1, axis=0)[0]
-    return low + (position - index) * (high - low)
+    return low + (held - loads[index]) / (loads[index + 1] - loads[index]) * (high - low)
 
 
 def _affine_model(model: VehicleModel, settings: OptimumSettings, speed, ratio, gear):
