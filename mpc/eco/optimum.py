@@ -459,12 +459,35 @@ def _affine_model(model: VehicleModel, settings: OptimumSettings, speed, ratio, 
 
 def _solve(stages: _Stages, weight: float, start: int, end: int) -> np.ndarray | None:
     """Grid-speed indices at the stage ends of the path minimising ``fuel + weight · time``; ``None`` if none."""
-    count, n = stages.fuel.shape[0], stages.fuel.shape[1]
-    cost_to_go = np.full(n, np.inf)
-    cost_to_go[end] = 0.0
+    terminal = np.full(stages.fuel.shape[1], np.inf)
+    terminal[end] = 0.0
+    return best_path(stages.fuel, weight * stages.time, start, terminal)
+
+
+def best_path(fuel, step_cost: np.ndarray, start: int, terminal: np.ndarray) -> np.ndarray | None:
+    """Grid-speed indices at the stage ends minimising ``Σ_k (fuel[k] + step_cost)`` plus ``terminal`` at the end.
+
+    Parameters
+    ----------
+    fuel : sequence of numpy.ndarray
+        Each stage's transition fuel ``(n, n)`` (``inf`` where impossible).
+    step_cost : numpy.ndarray
+        The cost ``(n, n)`` added to every stage's transitions (e.g. ``λ · time``).
+    start : int
+        Grid index of the first speed.
+    terminal : numpy.ndarray
+        Cost ``(n,)`` of each last speed (``inf`` where not allowed).
+
+    Returns
+    -------
+    numpy.ndarray or None
+        ``len(fuel) + 1`` grid indices; ``None`` if every path from ``start`` costs ``inf``.
+    """
+    count, n = len(fuel), len(terminal)
+    cost_to_go = terminal
     policy = np.zeros((count, n), dtype=np.int32)
     for k in range(count - 1, -1, -1):
-        total = stages.fuel[k] + weight * stages.time + cost_to_go[None, :]
+        total = fuel[k] + step_cost + cost_to_go[None, :]
         policy[k] = np.argmin(total, axis=1)
         cost_to_go = total[np.arange(n), policy[k]]
     if not np.isfinite(cost_to_go[start]):

@@ -22,7 +22,7 @@ import numpy as np
 
 from speedmpc.models.dynamics import VehicleModel
 from speedmpc.models.errors import SettingError
-from speedmpc.mpc.eco.optimum import GEAR_CHOICES, OptimumSettings, StageCosts
+from speedmpc.mpc.eco.optimum import GEAR_CHOICES, OptimumSettings, StageCosts, best_path
 from speedmpc.scenarios.routes import Route
 
 LEVEL = Route(
@@ -146,19 +146,13 @@ class EcoPlanner:
         start = int(np.argmin(np.abs(costs.speeds - speed)))
         end = int(np.argmin(np.abs(costs.speeds - set_speed)))
         step_cost = weight * costs.time + self.settings.accel_weight * costs.acceleration**2 * costs.time
-        for terminal in ("set_speed", "free"):
-            cost_to_go = np.zeros(n) if terminal == "free" else np.where(np.arange(n) == end, 0.0, np.inf)
-            policy = np.empty((self.window, n), dtype=np.int32)
-            for k in range(self.window - 1, -1, -1):
-                total = stages[k]["fuel"] + step_cost + cost_to_go[None, :]
-                policy[k] = np.argmin(total, axis=1)
-                cost_to_go = total[np.arange(n), policy[k]]
-            if np.isfinite(cost_to_go[start]):
-                break
-        path = np.empty(self.window + 1, dtype=np.int32)
-        path[0] = start
-        for k in range(self.window):
-            path[k + 1] = policy[k, path[k]]
+        fuel = [stage["fuel"] for stage in stages]
+        at_set_speed = np.where(np.arange(n) == end, 0.0, np.inf)
+        path = best_path(fuel, step_cost, start, at_set_speed)
+        if path is None:  # the set speed cannot be reached at the end of the look-ahead: free there
+            path = best_path(fuel, step_cost, start, np.zeros(n))
+        if path is None:  # no transition from the measured speed at all: hold it
+            path = np.full(self.window + 1, start, dtype=np.int32)
         positions = step * np.arange(first, first + self.window + 1)
         return positions, np.concatenate([[speed], costs.speeds[path[1:]]])
 

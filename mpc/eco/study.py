@@ -26,8 +26,8 @@ from speedmpc.models.vehicle_file import load_vehicle, with_fuel_model
 from speedmpc.mpc.controllers.registry import REGISTRY
 from speedmpc.mpc.eco.optimum import Optimum, OptimumSettings, fuel_optimum
 from speedmpc.mpc.eco.planner import EcoSettings
-from speedmpc.mpc.simulation.closed_loop import RunResult, run_closed_loop
-from speedmpc.mpc.simulation.metrics import COMFORT_TOLERANCE, compute_metrics
+from speedmpc.mpc.simulation.closed_loop import RunResult, result_metrics, run_closed_loop
+from speedmpc.mpc.simulation.metrics import COMFORT_TOLERANCE
 from speedmpc.scenarios.routes import Route, load_route
 from speedmpc.scenarios.scenario import Scenario, parse_scenario
 
@@ -141,22 +141,7 @@ def trip_figures(result: RunResult, length: float, scenario: Scenario, model: Ve
         return float(pieces[:-1].sum() + fraction * pieces[-1])
 
     fuel = integral(cut["fuel_rate"])
-    metrics = compute_metrics(
-        cut["t"],
-        cut["v"],
-        cut["v_ref"],
-        cut["a"],
-        cut["throttle"],
-        cut["brake"],
-        cut["wheel_power"],
-        cut["fuel_rate"],
-        cut["solve_time"],
-        cut["fallback"],
-        scenario.case.comfort.accel,
-        scenario.case.comfort.decel,
-        model.params.fuel.density,
-        cut["deadline_miss"],
-    )
+    metrics = result_metrics(cut, scenario.case, model)
     return {
         "fuel_l_per_100km": fuel / model.params.fuel.density * 1e3 / (length / 1e5),
         "fuel_kg": fuel,
