@@ -13,6 +13,7 @@ import numpy as np
 
 from speedmpc.models.checks import require_positive
 from speedmpc.models.simulate import Profile
+from speedmpc.scenarios.lead import LeadTraffic
 
 MAX_SAMPLES = 10_000_000
 """Most samples (``duration / sample_time``) of a run held in memory, which preallocates every
@@ -99,6 +100,9 @@ class DrivingCase:
         Legal speed limit [m/s] over position [m], previewed to controllers.
     ref_by_position : bool
         The reference is a function of position (speed zones), not of time.
+    lead : LeadTraffic or None
+        Vehicles ahead in the lane and the ego's radar (adaptive cruise control); the
+        reference is then the set speed.
     """
 
     duration: float
@@ -111,6 +115,7 @@ class DrivingCase:
     speed_limit: Profile | None = None
     ref_by_position: bool = False
     position0: float = 0.0
+    lead: LeadTraffic | None = None
 
     def reference(self, t: float, s: float) -> float:
         """Reference speed [m/s] at time ``t`` and position ``s``."""

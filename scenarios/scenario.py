@@ -38,10 +38,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
+from speedmpc.models.checks import is_finite_real
 from speedmpc.models.constants import KMH
 from speedmpc.models.errors import VehicleFileError
 from speedmpc.models.files import bundled_names, bundled_or_given_path, looks_like_path, read_toml, resolve_reference
@@ -51,6 +53,7 @@ from speedmpc.models.vehicle_file import FieldDoc, bundled_vehicle_names, load_v
 from speedmpc.scenarios.case import MAX_SAMPLES, ComfortLimits, DrivingCase
 from speedmpc.scenarios.cycles import WLTC_CLASSES, Cycle, load_cycle_csv, nedc, wltc
 from speedmpc.scenarios.errors import RouteFileError, ScenarioFileError
+from speedmpc.scenarios.lead import MAX_LEAD_DURATION, LeadTraffic, LeadVehicle, Radar
 from speedmpc.scenarios.reader import FileReader
 from speedmpc.scenarios.routes import load_route
 
@@ -270,6 +273,99 @@ FIELDS = (
         allowed=f"distance in [0, {MAX_POSITION:g}] m, strictly increasing; limit in [1, 300] km/h",
     ),
     FieldDoc(
+        "lead",
+        "Vehicles ahead in the ego's lane (adaptive cruise control): the lead at t = 0, its speed over time, "
+        "cut-ins and a cut-out; the reference is then the ego's set speed.",
+        kind="table",
+        allowed=f"a run with a lead lasts at most {MAX_LEAD_DURATION:g} s",
+        required=False,
+        default_note="none: a free road",
+    ),
+    FieldDoc(
+        "lead.initial_gap_m",
+        "Bumper-to-bumper gap from the ego to the lead at t = 0.",
+        unit="m",
+        low=0.0,
+        high=1000.0,
+        low_open=True,
+    ),
+    FieldDoc(
+        "lead.initial_speed_kmh",
+        "The lead's speed at t = 0.",
+        unit="km/h",
+        required=False,
+        default_note="the ego's `initial_speed_kmh`",
+        low=0.0,
+        high=300.0,
+    ),
+    FieldDoc(
+        "lead.accel",
+        "The lead's acceleration `[[time, accel], ...]`: each holds from its time on (0 before the first); its "
+        "speed stays within [0, `max_speed_kmh`] (braking to a stop holds it at rest).",
+        kind="pairs",
+        unit="s, m/s^2",
+        allowed=f"time in [0, {MAX_LEAD_DURATION:g}] s, strictly increasing; accel in [-10, 10] m/s^2",
+        required=False,
+        default_note="none: constant speed",
+    ),
+    FieldDoc(
+        "lead.oscillation",
+        "A sinusoidal acceleration `[amplitude, period, start]` added to `accel` from `start` on.",
+        kind="list",
+        unit="m/s^2, s, s",
+        allowed="amplitude in (0, 10], period in [0.5, 1000], start in [0, duration]",
+        required=False,
+        default_note="none",
+    ),
+    FieldDoc(
+        "lead.max_speed_kmh",
+        "Highest speed the lead reaches.",
+        unit="km/h",
+        required=False,
+        default=300.0,
+        low=0.0,
+        high=300.0,
+        low_open=True,
+    ),
+    FieldDoc(
+        "lead.cut_out_s",
+        "Time the lead leaves the lane (the next vehicle ahead, if any, is then the lead).",
+        unit="s",
+        required=False,
+        default_note="never",
+        low=0.0,
+        high=MAX_LEAD_DURATION,
+        low_open=True,
+    ),
+    FieldDoc(
+        "lead.cut_ins",
+        "Vehicles cutting in `[[time, gap, speed], ...]`: each enters the lane at its time, at that gap ahead of "
+        "the ego, and holds its speed.",
+        kind="list",
+        unit="s, m, km/h",
+        allowed=f"time in (0, {MAX_LEAD_DURATION:g}] s, strictly increasing; gap in (0, 1000] m; "
+        "speed in [0, 300] km/h",
+        required=False,
+        default_note="none",
+    ),
+    FieldDoc(
+        "lead.radar",
+        "The ego's radar: range, delay and noise of its reports of the lead.",
+        kind="table",
+        required=False,
+        default_note="a 200 m range without delay or noise",
+    ),
+    FieldDoc("lead.radar.range_m", "Largest gap reported.", unit="m", required=False, default=Radar.range,
+             low=1.0, high=1000.0),
+    FieldDoc("lead.radar.delay_s", "Age of a report, rounded to whole samples.", unit="s", required=False,
+             default=Radar.delay, low=0.0, high=5.0),
+    FieldDoc("lead.radar.gap_noise_m", "Standard deviation of the gap's Gaussian noise.", unit="m", required=False,
+             default=Radar.gap_noise, low=0.0, high=10.0),
+    FieldDoc("lead.radar.speed_noise_mps", "Standard deviation of the lead speed's Gaussian noise.", unit="m/s",
+             required=False, default=Radar.speed_noise, low=0.0, high=5.0),
+    FieldDoc("lead.radar.seed", "Seed of the noise.", kind="integer", required=False, default=Radar.seed, low=0,
+             high=2**31 - 1),
+    FieldDoc(
         "comfort",
         "Comfort limits of every controller.",
         kind="table",
@@ -340,6 +436,14 @@ FIELDS = (
     FieldDoc(
         "controllers.eco",
         "Run the eco MPC (a fuel-optimal plan over the road ahead, tracked by the MPC) with these settings.",
+        kind="table",
+        allowed="settings listed below",
+        required=False,
+        default_note="not run",
+    ),
+    FieldDoc(
+        "controllers.acc",
+        "Run the constant-time-gap ACC (needs a `[lead]`) with these settings.",
         kind="table",
         allowed="settings listed below",
         required=False,
@@ -426,14 +530,22 @@ def bundled_scenario_names() -> list[str]:
     return bundled_names("speedmpc.scenarios", "files")
 
 
+def bundled_maneuver_names() -> list[str]:
+    """Names of the adaptive-cruise-control maneuvers shipped with speedmpc (scenarios with a ``[lead]``)."""
+    return bundled_names("speedmpc.scenarios", "maneuvers")
+
+
 def scenario_path(name_or_path: str | Path) -> Path:
-    """Path of a bundled scenario name, or the given path.
+    """Path of a bundled scenario or maneuver name, or the given path.
 
     Raises
     ------
     ScenarioFileError
         If it is neither an existing file nor a bundled name.
     """
+    text = str(name_or_path)
+    if text in bundled_maneuver_names() and not (looks_like_path(text) or Path(text).exists()):
+        return Path(str(resources.files("speedmpc.scenarios") / "maneuvers" / f"{text}.toml"))
     return bundled_or_given_path(name_or_path, "speedmpc.scenarios", "files", ScenarioFileError, "scenario")
 
 
@@ -473,6 +585,52 @@ def _cycle(reader, ref, base: Path) -> Cycle:
     if path is not None:
         return load_cycle_csv(path)
     reader.fail("reference.cycle", name, "must be 'NEDC', 'WLTC <class>' or the path of a CSV file")
+
+
+def _lead(r: FileReader, raw: dict, duration: float, speed0: float) -> LeadTraffic:
+    """The ``[lead]`` table: the lead at t = 0, its cut-ins and the radar."""
+    table = r.table(raw, "lead", table_keys(FIELDS, "lead"))
+    if duration > MAX_LEAD_DURATION:
+        r.fail("duration", duration, f"a run with a [lead] lasts at most {MAX_LEAD_DURATION:g} s")
+    max_speed = r.field(table, "lead.max_speed_kmh") * KMH
+    speed = r.field(table, "lead.initial_speed_kmh", speed0 / KMH if "initial_speed_kmh" not in table else None)
+    steps = ()
+    if "accel" in table:
+        steps = tuple(r.pairs(table, "lead.accel", "time s", "accel m/s^2", x_low=0.0, x_high=MAX_LEAD_DURATION,
+                              y_low=-10.0, y_high=10.0))
+    oscillation = None
+    if "oscillation" in table:
+        value = table["oscillation"]
+        if not (isinstance(value, list) and len(value) == 3 and all(is_finite_real(v) for v in value)):
+            r.fail("lead.oscillation", value, "must be [amplitude m/s^2, period s, start s]")
+        amplitude, period, start = (float(v) for v in value)
+        if not (0.0 < amplitude <= 10.0 and 0.5 <= period <= 1000.0 and 0.0 <= start <= duration):
+            r.fail("lead.oscillation", value,
+                   f"amplitude in (0, 10], period in [0.5, 1000], start in [0, {duration:g}]")
+        oscillation = (amplitude, period, start)
+    leave = r.field(table, "lead.cut_out_s", math.inf) if "cut_out_s" in table else math.inf
+    vehicles = [LeadVehicle(0.0, r.field(table, "lead.initial_gap_m"), min(speed * KMH, max_speed), steps,
+                            oscillation, leave, max_speed)]
+    cut_ins = table.get("cut_ins", [])
+    if not isinstance(cut_ins, list):
+        r.fail("lead.cut_ins", cut_ins, "must be a list of [time s, gap m, speed km/h]")
+    last = 0.0
+    for i, entry in enumerate(cut_ins):
+        if not (isinstance(entry, list) and len(entry) == 3 and all(is_finite_real(v) for v in entry)):
+            r.fail(f"lead.cut_ins[{i}]", entry, "must be [time s, gap m, speed km/h] (three finite numbers)")
+        t, gap, kmh = (float(v) for v in entry)
+        if not (last < t <= duration and 0.0 < gap <= 1000.0 and 0.0 <= kmh <= 300.0):
+            r.fail(f"lead.cut_ins[{i}]", entry, f"time in ({last:g}, {duration:g}] s (after the one before), gap in "
+                   "(0, 1000] m, speed in [0, 300] km/h")
+        vehicles.append(LeadVehicle(t, gap, kmh * KMH))
+        last = t
+    radar_table = r.table(table, "lead.radar", table_keys(FIELDS, "lead.radar"))
+    seed = radar_table.get("seed", Radar.seed)
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**31:
+        r.fail("lead.radar.seed", seed, f"must be an integer in [0, {2**31 - 1}]")
+    radar = Radar(*(r.field(radar_table, f"lead.radar.{key}") for key in
+                    ("range_m", "gap_noise_m", "speed_noise_mps", "delay_s")), seed)
+    return LeadTraffic(tuple(vehicles), radar)
 
 
 def parse_scenario(raw: dict, path: str | Path = "<memory>") -> Scenario:
@@ -666,6 +824,10 @@ def parse_scenario(raw: dict, path: str | Path = "<memory>") -> Scenario:
         desired = math.nan if ranges else r.field(runs, "open_loop.lpf_desired_kmh") * KMH
         open_loop = OpenLoopRuns(throttle, ranges, desired)
 
+    lead = _lead(r, raw, duration, speed0) if "lead" in raw else None
+    if lead is not None and kind != "closed_loop":
+        r.fail("lead", raw["lead"], "only allowed with kind = 'closed_loop'")
+
     heavy = is_heavy(vehicle)
     comfort_table = r.table(raw, "comfort", table_keys(FIELDS, "comfort"))
     defaults = ComfortLimits.truck() if heavy else ComfortLimits.car()
@@ -699,6 +861,7 @@ def parse_scenario(raw: dict, path: str | Path = "<memory>") -> Scenario:
             speed_limit=speed_limit,
             ref_by_position=by_position,
             position0=position0,
+            lead=lead,
         ),
         controllers=controllers,
         open_loop=open_loop,

@@ -12,7 +12,7 @@ from speedmpc.scenarios.scenario import CONTROLLERS, bundled_scenario_names, loa
 
 def test_registry_has_exactly_the_controller_tables_of_the_file_format():
     assert tuple(REGISTRY) == CONTROLLERS
-    assert FEEDBACK_CONTROLLERS == ("mpc", "pi", "eco")
+    assert FEEDBACK_CONTROLLERS == ("mpc", "pi", "eco", "acc")
     assert all(entry.name == name for name, entry in REGISTRY.items())
     assert all((entry.build is None) != (entry.run_baseline is None) for entry in REGISTRY.values())
 
@@ -27,7 +27,7 @@ def test_build_controller_builds_the_feedback_controllers_only():
     model = build_vehicle(scenario.vehicle)
     assert isinstance(build_controller(scenario, model, "pi"), PIController)
     assert isinstance(build_controller(scenario, model, "mpc"), MPCController)
-    with pytest.raises(ValueError, match=r"name = 'lpf': must be one of \['mpc', 'pi', 'eco'\]"):
+    with pytest.raises(ValueError, match=r"name = 'lpf': must be one of \['mpc', 'pi', 'eco', 'acc'\]"):
         build_controller(scenario, model, "lpf")
 
 

@@ -104,7 +104,7 @@ def _one_line_error(capsys, *fragments):
         (["--net", "no_such.net.xml"], ["--net 'no_such.net.xml': no such file"]),
         (["--sumocfg", "no_such.sumocfg"], ["no such file"]),
         (["--net", "a.xml", "--sumocfg", "b.xml"], ["give at most one"]),
-        (["--controller", "lpf"], ["choose one of ['mpc', 'pi', 'eco']"]),
+        (["--controller", "lpf"], ["choose one of ['mpc', 'pi', 'eco', 'acc']"]),
         (["--duration", "-3"], ["--duration", "positive"]),
         (["--duration", "100000"], ["needs about", "are 25000 m long"]),
     ],

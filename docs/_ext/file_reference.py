@@ -30,6 +30,7 @@ from pathlib import Path
 from speedmpc.models import vehicle_file
 from speedmpc.models.vehicle_file import ENTRY_FIELDS, FILE_FIELDS, SCHEMA, SECTION_MEANINGS
 from speedmpc.mpc.controllers import registry
+from speedmpc.mpc.controllers.acc.gap_feedback import GapFeedbackSettings
 from speedmpc.mpc.controllers.lpf.laws import SumoCC, ThesisLPF
 from speedmpc.mpc.controllers.nmpc.controller import SOLVERS, MPCSettings
 from speedmpc.mpc.controllers.pi.controller import ANTI_WINDUP, PISettings
@@ -282,6 +283,7 @@ def controller_pages() -> list[str]:
     if set(ECO_PLANNER) != set(registry.ECO_KEYS):
         raise RuntimeError(f"file_reference: ECO_PLANNER {sorted(ECO_PLANNER)} is not the registry's ECO_KEYS")
     mpc_names = [f.name for f in dataclasses.fields(MPCSettings) if f.name not in MPC_FIXED]
+    acc_names = [f.name for f in dataclasses.fields(GapFeedbackSettings) if f.name not in MPC_FIXED]
     pi_options = [f.name for f in dataclasses.fields(PISettings) if f.name in registry._PI_OPTION_KEYS]
     pi_rows = [[f"`controllers.pi.{k}`", *v] for k, v in PI_TUNING.items()]
     pi_rows += _settings_rows(PISettings, "pi", pi_options, choices={"anti_windup": ANTI_WINDUP})
@@ -348,6 +350,12 @@ def controller_pages() -> list[str]:
         + "); its fallback PI is tuned like `[controllers.pi]`. The planner's keys:",
         "",
         *_table([[f"`controllers.eco.{k}`", *v] for k, v in ECO_PLANNER.items()]),
+        "### `[controllers.acc]`",
+        "",
+        "The constant-time-gap ACC ({doc}`../acc`); a scenario with a `[lead]`. Any field of "
+        "`GapFeedbackSettings` except `sample_time` and `comfort` (from the scenario).",
+        "",
+        *_table(_settings_rows(GapFeedbackSettings, "acc", acc_names)),
     ]
     return lines
 

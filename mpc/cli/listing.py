@@ -1,4 +1,4 @@
-"""``speedmpc list``: the bundled scenarios, vehicles and routes.
+"""``speedmpc list``: the bundled scenarios, ACC maneuvers, vehicles and routes.
 
 The scenario and route descriptions are read from the files alone (no vehicle model is built, nor
 CasADi loaded), so the list answers at once.
@@ -15,23 +15,26 @@ from speedmpc.scenarios.errors import RouteFileError, ScenarioFileError
 
 SCENARIO_FILES = ("speedmpc.scenarios", "files")
 """Package and folder of the bundled scenario files."""
+MANEUVER_FILES = ("speedmpc.scenarios", "maneuvers")
+"""Package and folder of the bundled ACC maneuvers (scenarios with a lead)."""
 ROUTE_FILES = ("speedmpc.scenarios", "routes")
 """Package and folder of the bundled route files."""
 
 
-def list_command(args) -> int:
-    """Print the bundled scenarios, vehicles and routes with their descriptions; return the exit status."""
-    package, folder = SCENARIO_FILES
-    print("Scenarios:")
+def _described(title: str, files: tuple[str, str], error) -> None:
+    package, folder = files
+    print(f"{title}:")
     for name in bundled_names(package, folder):
         path = Path(str(resources.files(package) / folder / f"{name}.toml"))
-        print(f"  {name:28s} {read_toml(path, ScenarioFileError)['description']}")
+        print(f"  {name:28s} {read_toml(path, error)['description']}")
+
+
+def list_command(args) -> int:
+    """Print the bundled scenarios, maneuvers, vehicles and routes with their descriptions; return the exit status."""
+    _described("Scenarios", SCENARIO_FILES, ScenarioFileError)
+    _described("ACC maneuvers", MANEUVER_FILES, ScenarioFileError)
     print("Vehicles:")
     for name in bundled_vehicle_names():
         print(f"  {name:28s} {load_vehicle(name).description}")
-    print("Routes:")
-    package, folder = ROUTE_FILES
-    for name in bundled_names(package, folder):
-        path = Path(str(resources.files(package) / folder / f"{name}.toml"))
-        print(f"  {name:28s} {read_toml(path, RouteFileError)['description']}")
+    _described("Routes", ROUTE_FILES, RouteFileError)
     return 0

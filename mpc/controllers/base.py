@@ -17,6 +17,7 @@ import numpy as np
 
 from speedmpc.models.checks import require_integer, require_positive
 from speedmpc.scenarios.case import Preview
+from speedmpc.scenarios.lead import LeadMeasurement
 
 OK = "ok"
 """:attr:`Command.status` of a command from the controller's primary law; any other status is a failure."""
@@ -50,6 +51,8 @@ class Observation:
     preview : Preview
     payload : float
         Payload mass [kg].
+    lead : LeadMeasurement or None
+        The radar's report of the vehicle ahead (None: none seen, or a scenario without traffic).
     """
 
     t: float
@@ -58,6 +61,7 @@ class Observation:
     previous: tuple[float, float]
     preview: Preview
     payload: float = 0.0
+    lead: LeadMeasurement | None = None
 
     @property
     def speed(self) -> float:

@@ -12,6 +12,9 @@ Controller tables of a scenario file map onto the controllers' settings:
   :data:`speedmpc.mpc.eco.controller.TRACKING_DEFAULTS`) and the eco planner's
   ``lookahead_m``, ``band_pct`` (``[low, high]``), ``time_weight`` [kg/s], ``distance_step_m``,
   ``speed_step_mps``, ``gears`` and ``accel_weight`` (:class:`speedmpc.mpc.eco.planner.EcoSettings`);
+* ``[controllers.acc]``: any :class:`speedmpc.mpc.controllers.acc.gap_feedback.GapFeedbackSettings`
+  field except ``sample_time`` and ``comfort`` (the constant-time-gap ACC; a scenario with a
+  ``[lead]``);
 * ``[controllers.lpf]``: ``model`` (``"sumo"``: SUMO's CC with the vType defaults of the
   vehicle class, or ``"thesis"``) and that model's settings (e.g. ``tau_engine``,
   ``speed_checks``).
@@ -31,6 +34,7 @@ from speedmpc.models.constants import KMH
 from speedmpc.models.dynamics import VehicleModel
 from speedmpc.models.errors import SettingError
 from speedmpc.models.trim import cruise_point
+from speedmpc.mpc.controllers.acc.gap_feedback import GapFeedbackACC, GapFeedbackSettings
 from speedmpc.mpc.controllers.base import Controller
 from speedmpc.mpc.controllers.lpf.costing import run_lpf
 from speedmpc.mpc.controllers.lpf.laws import SumoCC, ThesisLPF
@@ -246,6 +250,23 @@ def _build_pi(scenario: Scenario, model: VehicleModel) -> PIController:
     return PIController(model, _pi_settings(scenario, model, scenario.controllers.get("pi", {}), scenario.case.comfort))
 
 
+def _acc_settings(scenario: Scenario, table: dict) -> GapFeedbackSettings:
+    fixed = {"sample_time": scenario.sample_time, "comfort": scenario.case.comfort}
+    return _settings(scenario, "acc", GapFeedbackSettings, table, fixed)
+
+
+def _check_acc_table(scenario: Scenario, table: dict) -> None:
+    _acc_settings(scenario, table)
+    if scenario.case.lead is None:
+        raise ScenarioFileError(scenario.path, "controllers.acc", table,
+                                "the ACC follows a lead vehicle: the scenario needs a [lead] table")
+
+
+def _build_acc(scenario: Scenario, model: VehicleModel) -> GapFeedbackACC:
+    _check_acc_table(scenario, scenario.controllers.get("acc", {}))
+    return GapFeedbackACC(model, _acc_settings(scenario, scenario.controllers.get("acc", {})))
+
+
 def _run_lpf(scenario: Scenario, model: VehicleModel, case: DrivingCase) -> RunResult:
     return run_lpf(model, case, lpf_settings(scenario, scenario.controllers["lpf"]))
 
@@ -284,6 +305,7 @@ REGISTRY: dict[str, ControllerEntry] = {
     "pi": ControllerEntry("pi", _check_pi_table, build=_build_pi),
     "lpf": ControllerEntry("lpf", lpf_settings, run_baseline=_run_lpf),
     "eco": ControllerEntry("eco", _check_eco_table, build=_build_eco),
+    "acc": ControllerEntry("acc", _check_acc_table, build=_build_acc),
 }
 """The controllers by table name, in the order of :data:`speedmpc.scenarios.scenario.CONTROLLERS`."""
 FEEDBACK_CONTROLLERS = tuple(name for name, entry in REGISTRY.items() if entry.feedback)

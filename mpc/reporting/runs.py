@@ -30,6 +30,7 @@ from speedmpc.mpc.atomic import save_figure, write_text
 from speedmpc.mpc.controllers.base import OK
 from speedmpc.mpc.reporting.formats import METRIC_LABELS, cell, controller_colors, csv_table, json_safe, markdown_table
 from speedmpc.mpc.simulation.closed_loop import ResultKind, RunResult, file_columns
+from speedmpc.mpc.simulation.following import FOLLOWING_METRIC_NAMES, run_following_metrics
 from speedmpc.mpc.simulation.long_drive import StreamedRun
 from speedmpc.mpc.simulation.metrics import FINISHED, METRIC_NAMES, reported_metrics
 from speedmpc.scenarios.scenario import Scenario
@@ -55,6 +56,17 @@ def metrics_rows(results: dict[str, RunResult]) -> list[dict]:
     return [
         {"controller": name, **reported_metrics(r.metrics, r.status), "status": r.status} for name, r in results.items()
     ]
+
+
+def following_rows(results: dict[str, RunResult]) -> list[dict]:
+    """Per controller that ran with a lead: ``controller`` and the car-following metrics
+    (:data:`~speedmpc.mpc.simulation.following.FOLLOWING_METRIC_NAMES`)."""
+    rows = []
+    for name, result in results.items():
+        metrics = run_following_metrics(result.series) if result.status == FINISHED else None
+        if metrics is not None:
+            rows.append({"controller": name, **metrics})
+    return rows
 
 
 def failures(results: dict[str, RunResult]) -> dict[str, str]:
@@ -189,10 +201,18 @@ def summary_markdown(scenario: Scenario, results: dict[str, RunResult]) -> str:
         + (f"; {r.note}" if isinstance(r, StreamedRun) else "")
         for name, r in results.items()
     ]
+    following = following_rows(results)
+    lead = (
+        "\nFollowing the lead (`following.csv`; definitions in `mpc/simulation/following.py`):\n\n"
+        + markdown_table(following, ["controller", *FOLLOWING_METRIC_NAMES])
+        if following
+        else ""
+    )
     return (
         f"# {scenario.name}\n\n{scenario.description}\n\nVehicle: {scenario.vehicle.name}; "
         f"{scenario.case.duration:g} s at a sample time of {scenario.sample_time:g} s.\n\n"
         + markdown_table(rows, main)
+        + lead
         + "\nAll metrics are in `metrics.csv`; definitions in `mpc/simulation/metrics.py`.\n\n"
         + "\n".join(notes)
         + "\n"
@@ -230,6 +250,10 @@ def write_run(out_dir: str | Path, scenario: Scenario, results: dict) -> list[Pa
             + "\n",
         )
     )
+    following = following_rows(results)
+    if following:
+        written.append(write_text(out / "following.csv", csv_table(
+            [[cell(row[c]) for c in row] for row in following], ["controller", *FOLLOWING_METRIC_NAMES])))
     written.append(write_text(out / "summary.md", summary_markdown(scenario, results)))
     for file, fig in run_figures(scenario, results).items():
         written.append(save_figure(fig, out / file, dpi=110))

@@ -53,12 +53,22 @@ as in :attr:`RunResult.series`, except the grade: ``grade`` is the road angle [r
 ``brake`` are in [0, 1], ``gear`` is the engaged gear, ``fallback`` and ``deadline_miss``
 are 0/1 flags."""
 SERIES = tuple(SERIES_COLUMNS)
+LEAD_SERIES = {
+    "gap": "gap_m",
+    "lead_speed": "lead_speed_mps",
+    "lead_accel": "lead_accel_mps2",
+}
+"""Series of a run with a lead (:attr:`speedmpc.scenarios.case.DrivingCase.lead`), true values at the
+samples (``nan`` where the lane ahead is free), and their CSV columns: the bumper-to-bumper gap
+to the nearest vehicle ahead, its speed and its acceleration."""
 """Keys of :attr:`RunResult.series` written to a result's CSV file, in column order."""
 
 
 def file_columns(series: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """The CSV columns (:data:`SERIES_COLUMNS`, in order) of a result's series: the grade in percent, flags 0/1."""
+    """The CSV columns (:data:`SERIES_COLUMNS`, in order, then :data:`LEAD_SERIES` if the run had a lead) of a
+    result's series: the grade in percent, flags 0/1."""
     columns = {SERIES_COLUMNS[key]: series[key] for key in SERIES}
+    columns.update({column: series[key] for key, column in LEAD_SERIES.items() if key in series})
     columns["grade_pct"] = 100.0 * np.tan(np.asarray(series["grade"], dtype=float))
     for flag in ("fallback", "deadline_miss"):
         columns[flag] = np.asarray(series[flag], dtype=bool).astype(int)
@@ -196,6 +206,12 @@ class ClosedLoop:
         self.last_sample = n if final_sample else n - 1
         """Index of the last sample recorded (a segment followed by another leaves out the one at its end)."""
         self._rows = {key: np.zeros(n + 1) for key in _ROWS}
+        self.lead = None if case.lead is None else case.lead.tracker(case.duration, ts)
+        """Where the vehicles ahead are (a case with a lead), else None."""
+        if self.lead is not None:
+            if start is not None:
+                raise ValueError("run_closed_loop: a case with a lead runs in one piece (no segments)")
+            self._rows.update({key: np.full(n + 1, np.nan) for key in LEAD_SERIES})
         self._statuses: list[str] = []
         self._command: Command | None = None
         self.k = 0
@@ -228,7 +244,8 @@ class ClosedLoop:
         k, x, case, controller, gearbox = self.k, self.x, self.case, self.controller, self.gearbox
         t = (self.k0 + k) * self.sample_time
         preview = case.preview(t, x[0], x[1], self.sample_time, controller.horizon)
-        command = controller.step(Observation(t, x.copy(), gearbox.gear, self._previous, preview, case.payload))
+        truth, seen = self.lead.measure(t, x[0]) if self.lead is not None else (None, None)
+        command = controller.step(Observation(t, x.copy(), gearbox.gear, self._previous, preview, case.payload, seen))
         _check_command(command, controller, t)
         rows = self._rows
         for key, value in (
@@ -249,6 +266,8 @@ class ClosedLoop:
             ("wind", case.wind(t)),
         ):
             rows[key][k] = value
+        if truth is not None:
+            rows["gap"][k], rows["lead_speed"][k], rows["lead_accel"][k] = truth.gap, truth.speed, truth.accel
         self._statuses.append(command.status)
         self._previous = (command.throttle, command.brake)
         self._command = command
@@ -332,6 +351,8 @@ class ClosedLoop:
             "deadline_miss": rows["deadline_miss"].astype(bool),
             "grade": rows["grade"],
         }
+        if self.lead is not None:
+            series.update({key: rows[key] for key in LEAD_SERIES})
         metrics = result_metrics(series, case, model)
         status = self.status
         final = None
