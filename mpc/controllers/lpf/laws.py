@@ -303,6 +303,59 @@ def sumo_cc_step(settings: SumoCC, v: float, a_prev: float, desired: float, lane
     return v_next, (v_next - v) / dt
 
 
+SUMO_ACC_RANGE = 250.0
+"""Gap [m] beyond which SUMO's CC model applies its cruise law alone (``MSCFModel_CC::_v``)."""
+SUMO_ACC_SPACING = 2.0
+"""Net standstill gap [m] of SUMO's ACC law (hard-coded in ``MSCFModel_CC::_acc``)."""
+
+
+def sumo_acc_step(settings: SumoCC, v: float, a_prev: float, desired: float, lane_max: float, gap: float,
+                  lead_speed: float, headway: float = 1.5, lam: float = 0.1) -> tuple[float, float]:
+    """One step of SUMO's CC model with its ACC active (``ccac = 1``), as SUMO 1.28 runs it.
+
+    The controller's acceleration is the lower of the cruise law ``u_cc`` (as in
+    :func:`sumo_cc_step`) and the ACC law ::
+
+        u_acc = -(v - v_lead + λ (h v + 2 - gap)) / h
+
+    (headway ``h``, ``λ`` the vType's ``lambda``), the cruise law alone beyond
+    :data:`SUMO_ACC_RANGE`; it requests ``max(0, v + u dt)``. The rest is :func:`sumo_cc_step`'s:
+    the cap ``v + accel dt``, with speed checks the lane cap, the clip to ``[uMin, uMax]``, the
+    first-order-lag engine and the floor at 0. Unlike the cruise law alone, the request is not
+    floored at :data:`SUMO_NUMERICAL_EPS`: with a leader, SUMO takes the lower of the leader's
+    ``followSpeed`` (not floored) and the floored ``freeSpeed``, which here are the same law.
+
+    Parameters
+    ----------
+    settings : SumoCC
+    v, a_prev, desired, lane_max : float
+        As in :func:`sumo_cc_step`.
+    gap : float
+        SUMO's gap to the leader [m]: its back less the ego's front less the ego's ``minGap``.
+    lead_speed : float
+        The leader's speed at the start of the step [m/s].
+    headway, lam : float
+        ``ccAccHeadwayTime`` [s] (TraCI ``ccaht``, default 1.5) and ``lambda`` [1/s] (default 0.1).
+
+    Returns
+    -------
+    v_next, a : float
+        As in :func:`sumo_cc_step`.
+    """
+    s = settings
+    dt = s.dt
+    u_cc = min(s.cc_accel, max(-s.cc_decel, -s.kp * (v - desired)))
+    u_acc = -(v - lead_speed + lam * (-gap + headway * v + SUMO_ACC_SPACING)) / headway
+    u_law = u_cc if (gap > SUMO_ACC_RANGE or u_cc < u_acc) else u_acc
+    v_req = min(max(0.0, v + dt * u_law), v + s.accel * dt)
+    if s.speed_checks:
+        v_req = min(v_req, max(lane_max, max(0.0, v - s.decel * dt)))
+    u = _clamp((v_req - v) / dt, s.u_min, s.u_max)
+    a = _clamp(s.alpha * u + (1.0 - s.alpha) * a_prev, -s.decel, s.accel)
+    v_next = max(0.0, v + a * dt)
+    return v_next, (v_next - v) / dt
+
+
 def thesis_lpf_step(settings: ThesisLPF, v: float, a_prev: float, desired: float) -> tuple[float, float]:
     """One step of the thesis's LPF (thesis §3.3, eqs. 27-30).
 
