@@ -13,7 +13,7 @@ from speedmpc.benchmarks.acados_variant import (
 )
 from speedmpc.benchmarks.step_problem import VariantUnavailable
 from speedmpc.mpc.controllers.nmpc.controller import MPCSettings, build_problem
-from speedmpc.mpc.controllers.nmpc.problem import JERK_FROM, NO_LIMIT
+from speedmpc.mpc.controllers.nmpc.problem import JERK_FROM, NO_LEAD_GAP, NO_LIMIT
 
 
 def random_parameters(problem, rng, speed_limit: bool) -> np.ndarray:
@@ -30,6 +30,10 @@ def random_parameters(problem, rng, speed_limit: bool) -> np.ndarray:
         wind=rng.uniform(-5.0, 5.0, n),
         v_lim=v0 + rng.uniform(-3.0, 3.0, n + 1) if speed_limit else NO_LIMIT,
         schedule=rng.uniform(0.0, 1.0, n),
+        gap0=NO_LEAD_GAP,  # the benchmark's OCP follows no lead
+        v_lead=v0,
+        gap_allowance=0.0,
+        accel_hold=0.0,
     )
 
 

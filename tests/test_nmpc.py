@@ -294,7 +294,7 @@ def test_speed_limit_constraint_holds_the_limit(car, car_pi):
 def test_problem_rows_are_linear_in_the_trajectory_and_layout_round_trips(car):
     problem = build_problem(car, MPCSettings(horizon=7))
     layout = problem.layout
-    assert layout.size == 2 + 1 + 1 + 1 + 8 + 7 + 7 + 8 + 7
+    assert layout.size == 2 + 1 + 1 + 1 + 8 + 7 + 7 + 8 + 7 + 1 + 8 + 8 + 1
     p = np.arange(layout.size, dtype=float)
     assert np.array_equal(layout.pack(**layout.unpack(p)), p)
     with pytest.raises(ValueError, match="missing or unknown"):

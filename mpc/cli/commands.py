@@ -213,6 +213,20 @@ def _eco(subparsers) -> None:
     eco.set_defaults(handler=Handler("eco", "eco_command"))
 
 
+def _acc(subparsers) -> None:
+    acc = subparsers.add_parser(
+        "acc",
+        help="ACC maneuvers: the MPC following the lead and the constant-time-gap ACC, against ISO 15622",
+        description="Run every bundled ACC maneuver (see 'speedmpc list') with its controllers and write acc.json, "
+        "acc.md and a figure per maneuver (gap, speeds, acceleration against the ISO 15622 envelope). The "
+        "output folder must be new, empty or an earlier output of 'speedmpc acc'. Exit status 1 if a run "
+        "failed, 2 for bad input.",
+    )
+    acc.add_argument("--maneuvers", metavar="LIST", help="comma-separated subset (default: all bundled)")
+    acc.add_argument("--out", default="results/acc", metavar="DIR", help="output folder (default: %(default)s)")
+    acc.set_defaults(handler=Handler("acc", "acc_command"))
+
+
 SWEEP_OUT = "results/sweeps"
 """Parent of the default results folder of ``speedmpc sweep``."""
 
@@ -239,7 +253,7 @@ def _sweep(subparsers) -> None:
     sweep.set_defaults(handler=Handler("sweep", "sweep_command"))
 
 
-COMMANDS = (_list, _run, _validate, _inspect, _calibrate, _export_c, _sumo, _sweep, _optimum, _eco)
+COMMANDS = (_list, _run, _validate, _inspect, _calibrate, _export_c, _sumo, _sweep, _optimum, _eco, _acc)
 """Adders of the built-in sub-commands, in the order of ``speedmpc --help``."""
 
 

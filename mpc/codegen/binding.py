@@ -9,6 +9,7 @@ The exported controller's library is the Python controller's own step
 from __future__ import annotations
 
 import ctypes
+import math
 import subprocess
 import tempfile
 from pathlib import Path
@@ -91,12 +92,15 @@ def replay_in_c(directory: str | Path, observations, horizon: int) -> dict[str, 
     header = ["speed", "load", "previous_throttle", "previous_brake", "payload", "gear"]
     header += [f"speed_ref_{k}" for k in range(n + 1)] + [f"grade_{k}" for k in range(n)]
     header += [f"headwind_{k}" for k in range(n)] + [f"speed_limit_{k}" for k in range(n + 1)]
+    header += ["lead_gap", "lead_speed", "lead_accel"]
     rows = [",".join(header)]
     for o in observations:
         p = o.preview
         limit = np.full(n + 1, np.inf) if p.speed_limit is None else p.speed_limit[: n + 1]
         values = [o.state[1], o.state[2], o.previous[0], o.previous[1], o.payload, o.gear]
         values += [*p.speed_ref[: n + 1], *p.grade[:n], *p.headwind[:n], *limit]
+        lead = o.lead
+        values += [math.inf, 0.0, 0.0] if lead is None else [lead.gap, lead.speed, lead.accel]
         rows.append(",".join(repr(float(v)) for v in values))
     with tempfile.TemporaryDirectory() as tmp:
         inputs, outputs = Path(tmp) / "inputs.csv", Path(tmp) / "commands.csv"

@@ -32,6 +32,8 @@ class Fallback(StrEnum):
     """The previous successful plan of a predictive controller, shifted by one sample."""
     PI = "pi"
     """The controller's PI fallback."""
+    ACC = "acc"
+    """A lead-following MPC's fallback: the constant-time-gap ACC."""
 
 
 @dataclass(frozen=True)

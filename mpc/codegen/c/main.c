@@ -150,6 +150,8 @@ int main(int argc, char **argv) {
         in.grade = grade;
         in.headwind = wind;
         in.speed_limit = limit;
+        in.lead_gap = INFINITY; /* the example drives a free road */
+        in.lead_speed = in.lead_accel = 0.0;
         clock_gettime(CLOCK_MONOTONIC, &start);
         speedmpc_step(&controller, &in, &command);
         clock_gettime(CLOCK_MONOTONIC, &stop);

@@ -5,7 +5,7 @@
  *
  * inputs.csv: a header line, then per step the comma-separated values
  *   speed, load, previous_throttle, previous_brake, payload, gear,
- *   speed_ref[N+1], grade[N], headwind[N], speed_limit[N+1]
+ *   speed_ref[N+1], grade[N], headwind[N], speed_limit[N+1], lead_gap, lead_speed, lead_accel
  * (N = SPEEDMPC_HORIZON; "inf" allowed in speed_limit). commands.csv gets per step the
  * throttle, brake, status, source, iterations, deadline flag, the step's wall time [us] and the
  * feedback phase's time [us] (the whole solve in SQP mode); the median, p99
@@ -20,7 +20,7 @@
 #include <string.h>
 #include <time.h>
 
-enum { N = SPEEDMPC_HORIZON, VALUES = 6 + (N + 1) + N + N + (N + 1), MAX_STEPS = 100000 };
+enum { N = SPEEDMPC_HORIZON, VALUES = 6 + (N + 1) + N + N + (N + 1) + 3, MAX_STEPS = 100000 };
 
 static double step_us[MAX_STEPS], sorted_us[MAX_STEPS];
 
@@ -88,6 +88,9 @@ int main(int argc, char **argv) {
         input.grade = values + 6 + N + 1;
         input.headwind = values + 6 + 2 * N + 1;
         input.speed_limit = values + 6 + 3 * N + 1;
+        input.lead_gap = values[6 + 4 * N + 2]; /* "inf": no lead */
+        input.lead_speed = values[6 + 4 * N + 3];
+        input.lead_accel = values[6 + 4 * N + 4];
         clock_gettime(CLOCK_MONOTONIC, &start);
         speedmpc_step(&ws, &input, &command);
         clock_gettime(CLOCK_MONOTONIC, &stop);

@@ -13,7 +13,9 @@ a ramped request into a slightly steeper acceleration) and the comfort accelerat
 by the static inverse of the vehicle model the PI uses
 (:class:`speedmpc.mpc.controllers.pi.controller.ForceMap`): the wheel force is the road load
 (aero, rolling, grade at the previewed grade and wind) plus the effective mass times the
-acceleration.
+acceleration. Below :data:`~speedmpc.mpc.controllers.pi.controller.HOLD_SPEED` a request to slow down
+holds the vehicle at rest as the PI does (the brake force that stops it at
+:data:`~speedmpc.mpc.controllers.pi.controller.HOLD_DECEL`, more against a downhill grade).
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from dataclasses import dataclass
 from speedmpc.models.checks import require_positive
 from speedmpc.models.dynamics import VehicleModel
 from speedmpc.mpc.controllers.base import OK, Command, Controller, Observation
-from speedmpc.mpc.controllers.pi.controller import ForceMap
+from speedmpc.mpc.controllers.pi.controller import HOLD_DECEL, HOLD_SPEED, ForceMap
 from speedmpc.mpc.simulation.following import envelope
 from speedmpc.scenarios.case import ComfortLimits
 
@@ -94,5 +96,8 @@ class GapFeedbackACC(Controller):
         f0, f1, m_eff = self.map.force_range(v, observation.gear, observation.payload)
         load = self.map.road_load(v, preview.grade[0], preview.headwind[0], observation.payload)
         brake_range = self.map.brake_range(v, observation.gear, preview.grade[0], observation.payload)
+        if v < HOLD_SPEED and accel < 0.0:
+            hold = m_eff * HOLD_DECEL + max(0.0, -load)
+            return Command(0.0, min(1.0, hold / max(brake_range[0], 1e-9)), OK, time.perf_counter() - start)
         throttle, brake, _ = self.map.command(load + m_eff * accel, f0, f1, brake_range)
         return Command(throttle, brake, OK, time.perf_counter() - start)

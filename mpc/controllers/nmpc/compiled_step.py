@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import ctypes
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -117,6 +118,8 @@ class CompiledStep:
             float(observation.payload),
             int(observation.gear),
             *(a.ctypes.data_as(_DOUBLE_P) for a in arrays),
+            *((math.inf, 0.0, 0.0) if observation.lead is None else
+              (float(observation.lead.gap), float(observation.lead.speed), float(observation.lead.accel))),
         )
         return inputs, arrays  # the arrays must outlive the call
 

@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from speedmpc.models.checks import (
+    is_real,
     require,
     require_choice,
     require_flag,
@@ -37,10 +38,11 @@ from speedmpc.models.checks import (
     require_positive,
 )
 from speedmpc.models.dynamics import VehicleModel
+from speedmpc.mpc.controllers.acc.gap_feedback import GapFeedbackACC, GapFeedbackSettings
 from speedmpc.mpc.controllers.base import OK, Command, Controller, Fallback, Observation, split_effort
 from speedmpc.mpc.controllers.nmpc.compiled_step import CompiledStep, StepOutput
 from speedmpc.mpc.controllers.nmpc.interface import APPLIED_STATUSES
-from speedmpc.mpc.controllers.nmpc.problem import NO_LIMIT, SpeedTrackingProblem, Weights
+from speedmpc.mpc.controllers.nmpc.problem import NO_LEAD_GAP, NO_LIMIT, GapRows, SpeedTrackingProblem, Weights
 from speedmpc.mpc.controllers.nmpc.step_library import build_step_library
 from speedmpc.mpc.controllers.pi.controller import PIController, PISettings
 from speedmpc.scenarios.case import ComfortLimits
@@ -106,6 +108,27 @@ class MPCSettings:
     tolerance: float = 1e-6
     """SQP: the largest effort change of a converged step (or a predicted merit decrease below its
     square, relative to ``1 + merit``); IPOPT: its tolerance."""
+    follow_lead: bool = False
+    """Follow the radar's lead vehicle (adaptive cruise control): the desired and the safe gap as
+    soft rows over the plan, the lead's speed predicted from its measured speed and acceleration."""
+    time_gap: float = 1.5
+    """Time gap T of the desired gap ``s0 + T v`` [s]."""
+    standstill_gap: float = 5.0
+    """Standstill gap s0 of the desired gap [m]."""
+    safe_gap_fraction: float = 0.5
+    """The safe gap's share of the desired gap [-]."""
+    gap_recovery_time: float = 5.0
+    """Time over which a measured shortfall of the desired gap (after a cut-in) may close [s]."""
+    lead_accel_decay: float = 1.5
+    """Time constant [s] with which the lead's measured acceleration decays over the prediction."""
+    w_gap: float = 1.0
+    """Quadratic weight of a desired-gap shortfall [1/m²]."""
+    w_gap_l1: float = 1e3
+    """Linear (exact-penalty) weight of a desired-gap shortfall [1/m]."""
+    w_safe: float = 1e5
+    """Quadratic weight of a safe-gap shortfall [1/m²]."""
+    w_safe_l1: float = 1e4
+    """Linear weight of a safe-gap shortfall [1/m] (above the comfort rows': safety first)."""
     deadline_ms: float = 0.0
     """Time budget of one step [ms]; 0: none (the default, so that a simulation's results do not
     depend on the machine's speed). A step that runs out of it returns its last accepted iterate
@@ -115,7 +138,10 @@ class MPCSettings:
         owner = "MPCSettings"
         for name in ("sample_time", "w_speed", "tolerance"):
             require_positive(owner, name, getattr(self, name))
-        for name in ("w_rate", "w_brake", "w_slack", "w_slack_l1", "deadline_ms"):
+        for name in ("time_gap", "gap_recovery_time", "lead_accel_decay"):
+            require_positive(owner, name, getattr(self, name))
+        for name in ("w_rate", "w_brake", "w_slack", "w_slack_l1", "deadline_ms", "standstill_gap", "w_gap",
+                     "w_gap_l1", "w_safe", "w_safe_l1"):
             require_nonnegative(owner, name, getattr(self, name))
         for name in ("horizon", "substeps", "max_iter", "qp_max_iter", "rti_iterations", "line_search_iterations"):
             require_integer(owner, name, getattr(self, name), 0 if name == "line_search_iterations" else 1)
@@ -133,7 +159,9 @@ class MPCSettings:
             self.substeps <= MAX_SUBSTEPS,
             f"must be an integer in [1, {MAX_SUBSTEPS}]",
         )
-        for name in ("speed_limit", "grade_preview", "shape_reference"):
+        require(owner, "safe_gap_fraction", self.safe_gap_fraction,
+                is_real(self.safe_gap_fraction) and 0.0 <= self.safe_gap_fraction <= 1.0, "must be a number in [0, 1]")
+        for name in ("speed_limit", "grade_preview", "shape_reference", "follow_lead"):
             require_flag(owner, name, getattr(self, name))
         require(owner, "comfort", self.comfort, isinstance(self.comfort, ComfortLimits), "must be a ComfortLimits")
         require_choice(owner, "solver", self.solver, SOLVERS)
@@ -148,8 +176,11 @@ def build_problem(model: VehicleModel, settings: MPCSettings) -> SpeedTrackingPr
     """The optimal control problem of an MPC's settings."""
     c = settings.comfort
     weights = Weights(settings.w_speed, settings.w_rate, settings.w_brake, settings.w_slack, settings.w_slack_l1)
+    s = settings
+    gap = GapRows(s.time_gap, s.standstill_gap, s.safe_gap_fraction, s.w_gap, s.w_gap_l1, s.w_safe,
+                  s.w_safe_l1) if s.follow_lead else None
     return SpeedTrackingProblem(model, settings.horizon, settings.substeps, settings.sample_time, weights,
-                                c.accel, c.decel, c.jerk, settings.speed_limit)
+                                c.accel, c.decel, c.jerk, settings.speed_limit, gap)
 
 
 def step_settings(model: VehicleModel, settings: MPCSettings) -> dict[str, float | int]:
@@ -175,6 +206,12 @@ def step_settings(model: VehicleModel, settings: MPCSettings) -> dict[str, float
         "HESSIAN_REGULARISATION": HESSIAN_REGULARISATION,
         "N_GEARS": model.params.n_gears,
         "NO_LIMIT": NO_LIMIT,
+        "FOLLOW_LEAD": int(settings.follow_lead),
+        "TIME_GAP": settings.time_gap,
+        "STANDSTILL_GAP": settings.standstill_gap,
+        "GAP_RECOVERY_TIME": settings.gap_recovery_time,
+        "LEAD_ACCEL_DECAY": settings.lead_accel_decay,
+        "NO_LEAD_GAP": NO_LEAD_GAP,
     }
 
 
@@ -193,7 +230,10 @@ class MPCController(Controller):
     model : VehicleModel
     settings : MPCSettings
     fallback : PISettings
-        Settings of the PI controller that takes over when no plan is left.
+        Settings of the PI controller that takes over when no plan is left. With
+        ``settings.follow_lead`` the constant-time-gap ACC at the MPC's gap policy
+        (:class:`~speedmpc.mpc.controllers.acc.gap_feedback.GapFeedbackACC`) takes over instead, at
+        once, without the shifted plan: neither a cruise controller nor a stale plan looks at the lead.
     """
 
     name = "mpc"
@@ -205,12 +245,17 @@ class MPCController(Controller):
         reference = settings.solver == "ipopt"
         self.reference = self.problem.reference_solver(max_iter=settings.max_iter) if reference else None
         self.fallback_pi = PIController(model, fallback)
+        self.fallback_acc = GapFeedbackACC(model, GapFeedbackSettings(
+            settings.sample_time, settings.time_gap, settings.standstill_gap, comfort=settings.comfort,
+        )) if settings.follow_lead else None
         self.last_output: StepOutput | None = None
         self.reset()
 
     def reset(self) -> None:
         self.compiled.reset()
         self.fallback_pi.reset()
+        if self.fallback_acc is not None:
+            self.fallback_acc.reset()
         self.plan: np.ndarray | None = None
         self.plan_age = 0
         self.failures = 0
@@ -223,9 +268,15 @@ class MPCController(Controller):
         status = OK if out.source == "plan" and out.status in APPLIED_STATUSES else out.status
         if out.source == "plan":
             self.fallback_pi.integral = 0.0
+            if self.fallback_acc is not None:
+                self.fallback_acc.reset()  # a take-over starts from its own law
             return Command(out.throttle, out.brake, status, elapsed, out.iterations, Fallback.NONE,
                            deadline_missed=out.deadline_missed)
         self.failures += 1
+        if self.fallback_acc is not None:
+            acc = self.fallback_acc.step(observation)
+            return Command(acc.throttle, acc.brake, status, time.perf_counter() - start, out.iterations,
+                           Fallback.ACC, deadline_missed=out.deadline_missed)
         if out.source == "shifted_plan":
             return Command(out.throttle, out.brake, status, elapsed, out.iterations, Fallback.SHIFTED_PLAN,
                            deadline_missed=out.deadline_missed)

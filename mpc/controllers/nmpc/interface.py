@@ -67,6 +67,9 @@ INPUT_FIELDS = (
     Field("headwind", "const double *", "headwind over the horizon, k = 0..N-1: SPEEDMPC_HORIZON values [m/s]"),
     Field("speed_limit", "const double *",
           "speed limit, k = 0..N, or NULL for none [m/s] (used if SPEEDMPC_SPEED_LIMIT)"),
+    Field("lead_gap", "double", "radar: gap to the lead vehicle [m], INFINITY for none (used if SPEEDMPC_FOLLOW_LEAD)"),
+    Field("lead_speed", "double", "radar: the lead's speed [m/s], >= 0"),
+    Field("lead_accel", "double", "radar: the lead's acceleration [m/s^2]"),
 )
 """``speedmpc_input``: what the controller sees at a sample."""
 

@@ -22,7 +22,14 @@ that the C step applies to the rollout and its sensitivities:
   comfort acceleration ``(v_{k+1} - v_k)/Ts ≤ a_max`` and deceleration ``≥ -d_max``, the jerk
   ``|Δa/Ts| ≤ j_max`` within the plan, and, if enabled, the speed limit ``v_{k+1} ≤ v_lim,k+1``;
 * the brake's linear cost ``w_brake · max(-e_k, 0)`` as the soft row ``-e_k ≤ 0`` with L1
-  weight ``w_brake`` (coasting is preferred to braking).
+  weight ``w_brake`` (coasting is preferred to braking);
+* following a lead vehicle (:class:`GapRows`, optional): the gap over the plan is linear in
+  ``y``, ``gap_k = gap_0 + Ts Σ_{j<k} ((v_lead,j + v_lead,j+1) - (v_j + v_{j+1})) / 2`` with the
+  measured gap and the predicted lead speeds in ``p``; the desired gap
+  ``s0 + T v_k - gap_k - δ_k ≤ 0`` (``δ_k`` a measured shortfall allowed to close linearly over
+  the recovery time) with its own weights, and the safe gap ``f (s0 + T v_k - δ_k) - gap_k ≤ 0``
+  with weights that outweigh the comfort rows; and the jerk of the first interval against the
+  acceleration the effort applied last would give (a parameter, so that braking starts smoothly).
 
 The slacks are exactly ``max(c_i, 0)`` at a solution, so the problem is the unconstrained-in-
 ``s`` minimisation of the merit ``φ(e) = Σ r² + Σ ρ1 max(c, 0) + ρ2 max(c, 0)²`` over the box;
@@ -67,6 +74,10 @@ PARAMETER_BLOCKS = (
     Block("wind", 1, 0, "headwind over each interval [m/s]"),
     Block("v_lim", 1, 1, "speed limit at t + k Ts [m/s] (1000: none)"),
     Block("schedule", 1, 0, "throttle at which the shift speeds of each interval are taken (the last applied) [-]"),
+    Block("gap0", 0, 1, "measured gap to the lead vehicle [m] (NO_LEAD_GAP: none)"),
+    Block("v_lead", 1, 1, "predicted lead speed at t + k Ts [m/s]"),
+    Block("gap_allowance", 1, 1, "shortfall of the desired gap allowed at t + k Ts [m]"),
+    Block("accel_hold", 0, 1, "acceleration over the next interval under the effort applied last [m/s²]"),
 )
 """The parameter vector ``p`` of one step, in order."""
 
@@ -80,6 +91,28 @@ jerk row between them would weigh a prediction error of a few cm/s (amplified by
 effort can remove."""
 NO_LIMIT = 1e3
 """Speed limit [m/s] that stands for none in ``p``."""
+NO_LEAD_GAP = 1e4
+"""Gap [m] that stands for no lead vehicle in ``p`` (the gap rows stay inactive over any plan)."""
+
+
+@dataclass(frozen=True)
+class GapRows:
+    """The lead-following rows of :class:`SpeedTrackingProblem` (see the module docstring)."""
+
+    time_gap: float
+    """T [s] of the desired gap ``s0 + T v``."""
+    standstill_gap: float
+    """s0 [m]."""
+    safe_fraction: float
+    """f: the safe gap's share of the desired gap."""
+    w_gap: float
+    """Quadratic weight of a desired-gap shortfall [1/m²]."""
+    w_gap_l1: float
+    """Linear (exact-penalty) weight of a desired-gap shortfall [1/m]."""
+    w_safe: float
+    """Quadratic weight of a safe-gap shortfall [1/m²]."""
+    w_safe_l1: float
+    """Linear weight of a safe-gap shortfall [1/m]."""
 
 
 class ParameterLayout:
@@ -156,10 +189,12 @@ class SpeedTrackingProblem:
         Comfort limits [m/s², m/s², m/s³].
     speed_limit : bool
         Whether the speed-limit rows are part of the problem.
+    gap : GapRows or None
+        The lead-following rows, if the MPC follows a lead vehicle.
     """
 
     def __init__(self, model: VehicleModel, horizon: int, substeps: int, sample_time: float, weights: Weights,
-                 accel: float, decel: float, jerk: float, speed_limit: bool):
+                 accel: float, decel: float, jerk: float, speed_limit: bool, gap: GapRows | None = None):
         self.model, self.horizon, self.sample_time, self.weights = model, horizon, sample_time, weights
         self.layout = ParameterLayout(horizon)
         n, ts = horizon, sample_time
@@ -190,6 +225,19 @@ class SpeedTrackingProblem:
         if speed_limit:
             for k in range(n):
                 soft(V[k + 1] - block["v_lim"][k + 1], "speed_limit", weights.w_slack_l1, weights.w_slack)
+        if gap is not None:
+            lead, gap_k = block["v_lead"], block["gap0"][0]
+            for k in range(n):
+                gap_k = gap_k + ts * ((lead[k] + lead[k + 1]) - (V[k] + V[k + 1])) / 2
+                desired = gap.standstill_gap + gap.time_gap * V[k + 1]
+                allowance = block["gap_allowance"][k + 1]
+                soft(desired - gap_k - allowance, "gap", gap.w_gap_l1, gap.w_gap)
+                soft(gap.safe_fraction * (desired - allowance) - gap_k, "safe_gap", gap.w_safe_l1, gap.w_safe)
+            # following, the brakes' instant response must not jerk: the first interval against the
+            # acceleration the effort applied last would give
+            jerk_0 = (rate[0] - block["accel_hold"][0]) / ts
+            soft(jerk_0 - jerk, "jerk", weights.w_slack_l1, weights.w_slack)
+            soft(-jerk_0 - jerk, "jerk", weights.w_slack_l1, weights.w_slack)
         for k in range(n):
             soft(-E[k], "brake", weights.w_brake, 0.0)
         y = ca.vertcat(V, E, P)

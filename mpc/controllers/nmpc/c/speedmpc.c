@@ -127,7 +127,51 @@ void speedmpc_parameters(const speedmpc_input *in, double *p) {
         ref[k] = value;
         limit[k] = (given < SPEEDMPC_NO_LIMIT || isnan(given)) ? given : SPEEDMPC_NO_LIMIT;
     }
+    /* the lead: its speed extrapolated with its acceleration decaying over SPEEDMPC_LEAD_ACCEL_DECAY, and
+     * the shortfall of the desired gap allowed to close linearly over SPEEDMPC_GAP_RECOVERY_TIME */
+    const int lead = SPEEDMPC_FOLLOW_LEAD && !(in->lead_gap == INFINITY);
+    double *v_lead = p + SPEEDMPC_P_V_LEAD, *allowance = p + SPEEDMPC_P_GAP_ALLOWANCE;
+    p[SPEEDMPC_P_GAP0] = lead ? in->lead_gap : SPEEDMPC_NO_LEAD_GAP;
+    const double desired = SPEEDMPC_STANDSTILL_GAP + SPEEDMPC_TIME_GAP * in->speed;
+    const double shortfall = lead && desired > in->lead_gap ? desired - in->lead_gap : 0.0;
+    double accel = lead ? in->lead_accel : 0.0;
+    const double decay = exp(-SPEEDMPC_SAMPLE_TIME / SPEEDMPC_LEAD_ACCEL_DECAY);
+    v_lead[0] = lead ? in->lead_speed : in->speed;
+    double travelled = 0.0;
+    for (int k = 0; k <= N; ++k) {
+        if (k > 0) {
+            const double next = v_lead[k - 1] + SPEEDMPC_SAMPLE_TIME * accel;
+            v_lead[k] = next > 0.0 || isnan(next) ? next : 0.0;
+            accel *= decay;
+        }
+        /* the shortfall closes linearly over the recovery time, but no faster than the lead's travel could
+         * open it (a stopped ego behind a stopped lead cannot open the gap at all) */
+        if (k > 0) travelled += 0.5 * SPEEDMPC_SAMPLE_TIME * (v_lead[k - 1] + v_lead[k]);
+        const double left = 1.0 - k * SPEEDMPC_SAMPLE_TIME / SPEEDMPC_GAP_RECOVERY_TIME;
+        const double linear = left > 0.0 ? shortfall * left : 0.0, by_lead = shortfall - travelled;
+        allowance[k] = linear > by_lead ? linear : by_lead > 0.0 ? by_lead : 0.0;
+        /* behind a lead the reference is at most its speed plus the gap's surplus closed over the recovery
+         * time (minus a shortfall opened over it): the set speed an upper target, the gap rows a backstop */
+        const double cap = v_lead[k] + (in->lead_gap - desired) / SPEEDMPC_GAP_RECOVERY_TIME;
+        if (lead && !(ref[k] <= (cap > 0.0 ? cap : 0.0))) ref[k] = cap > 0.0 ? cap : 0.0;
+    }
     if (SPEEDMPC_SHAPE_REFERENCE) shape_reference(in->speed, ref);
+    p[SPEEDMPC_P_ACCEL_HOLD] = 0.0;
+    if (SPEEDMPC_FOLLOW_LEAD) { /* the first interval's acceleration under the effort applied last */
+        const double x0[2] = {in->speed, in->load}, effort = p[SPEEDMPC_P_EFFORT_PREV];
+        const double d[3] = {p[SPEEDMPC_P_GRADE], p[SPEEDMPC_P_WIND], p[SPEEDMPC_P_PAYLOAD]};
+        const double schedule_0[2] = {p[SPEEDMPC_P_SCHEDULE], p[SPEEDMPC_P_GEAR]};
+        const double *arg[SPEEDMPC_SZ_ARG];
+        double *res[SPEEDMPC_SZ_RES], xf[2] = {NAN, NAN}, work[SPEEDMPC_SZ_W + 1];
+        long long int iw[SPEEDMPC_SZ_IW + 1];
+        arg[0] = x0;
+        arg[1] = &effort;
+        arg[2] = d;
+        arg[3] = schedule_0;
+        res[0] = xf;
+        if (speedmpc_stage_value(arg, res, iw, work, 0)) xf[0] = NAN;
+        p[SPEEDMPC_P_ACCEL_HOLD] = (xf[0] - in->speed) / SPEEDMPC_SAMPLE_TIME;
+    }
 }
 
 /* The stage map (with its Jacobians if A is not NULL). */

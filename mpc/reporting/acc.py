@@ -1,0 +1,79 @@
+"""Write the outputs of ``speedmpc acc`` (all atomically).
+
+``acc.json`` (per maneuver and controller: the car-following metrics of
+:mod:`speedmpc.mpc.simulation.following` and the step's fallbacks and solve times), ``acc.md``
+(the same as tables) and ``<maneuver>.png`` (gap, speeds, and acceleration against the ISO 15622
+envelope over time). Units are in the names.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from matplotlib.figure import Figure
+
+from speedmpc.models.constants import KMH
+from speedmpc.mpc.atomic import save_figure, write_text
+from speedmpc.mpc.reporting.formats import controller_colors, json_safe, markdown_table
+from speedmpc.mpc.simulation.following import FOLLOWING_METRIC_NAMES, envelope, run_following_metrics
+
+STEP_METRICS = ("fallbacks", "deadline_misses", "solve_time_median_ms", "solve_time_p99_ms")
+"""Metrics of the controller's computation reported beside the car-following ones."""
+
+
+def maneuver_rows(results: dict) -> dict[str, dict]:
+    """Per controller: the car-following metrics and :data:`STEP_METRICS` of one maneuver's runs."""
+    rows = {}
+    for name, result in results.items():
+        following = run_following_metrics(result.series) or {}
+        rows[name] = {**following, **{m: result.metrics[m] for m in STEP_METRICS}, "status": result.status}
+    return rows
+
+
+def maneuver_figure(name: str, description: str, results: dict) -> Figure:
+    """Gap, speeds (the lead's dashed) and acceleration with the envelope's limits, over time."""
+    fig = Figure(figsize=(9.0, 7.5), layout="constrained")
+    gap_axis, speed_axis, accel_axis = fig.subplots(3, 1, sharex=True)
+    colors = controller_colors(list(results))
+    for controller, result in results.items():
+        s = result.series
+        gap_axis.plot(s["t"], s["gap"], color=colors[controller], linewidth=1.0, label=controller)
+        speed_axis.plot(s["t"], s["v"] / KMH, color=colors[controller], linewidth=1.0, label=controller)
+        accel_axis.plot(s["t"], s["a"], color=colors[controller], linewidth=1.0, label=controller)
+    first = next(iter(results.values())).series
+    speed_axis.plot(first["t"], first["lead_speed"] / KMH, color="0.3", linestyle="--", linewidth=1.0, label="lead")
+    top, bottom, _ = envelope(first["v"])
+    accel_axis.plot(first["t"], top, color="0.5", linestyle=":", linewidth=1.0, label="ISO 15622 envelope")
+    accel_axis.plot(first["t"], -bottom, color="0.5", linestyle=":", linewidth=1.0)
+    gap_axis.axhline(0.0, color="black", linewidth=0.6)
+    gap_axis.set_ylabel("gap [m]")
+    speed_axis.set_ylabel("speed [km/h]")
+    accel_axis.set_ylabel("acceleration [m/s²]")
+    accel_axis.set_xlabel("time [s]")
+    for axis in (gap_axis, speed_axis, accel_axis):
+        axis.grid(True, alpha=0.3)
+    gap_axis.legend(loc="best", fontsize="small")
+    speed_axis.legend(loc="best", fontsize="small")
+    accel_axis.legend(loc="lower right", fontsize="small")
+    gap_axis.set_title(f"{name}: {description}", fontsize="medium")
+    return fig
+
+
+def write_acc(out: str | Path, maneuvers: list[tuple[str, str, dict]], settings: dict) -> list[Path]:
+    """Write ``acc.json``, ``acc.md`` and one figure per maneuver ``(name, description, results)``."""
+    out = Path(out)
+    table = {name: {"description": description, "controllers": maneuver_rows(results)}
+             for name, description, results in maneuvers}
+    written = [write_text(out / "acc.json", json.dumps(json_safe({"settings": settings, "maneuvers": table}),
+                                                       indent=2) + "\n")]
+    columns = ["controller", *FOLLOWING_METRIC_NAMES, *STEP_METRICS]
+    lines = ["# ACC maneuvers", "", "Car-following metrics per maneuver and controller (definitions in "
+             "`mpc/simulation/following.py`; `speedmpc acc`).", ""]
+    for name, entry in table.items():
+        rows = [{"controller": c, **row} for c, row in entry["controllers"].items()]
+        lines += [f"## {name}", "", entry["description"], "", markdown_table(rows, columns)]
+    written.append(write_text(out / "acc.md", "\n".join(lines)))
+    for name, description, results in maneuvers:
+        written.append(save_figure(maneuver_figure(name, description, results), out / f"{name}.png", dpi=110))
+    return written
