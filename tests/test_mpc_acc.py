@@ -160,7 +160,7 @@ def test_acc_cli_rejects_an_unknown_maneuver_in_one_line(capsys, tmp_path):
 
 def test_acc_cli_writes_the_study(capsys, tmp_path):
     out = tmp_path / "acc"
-    assert main(["acc", "--maneuvers", "acc_cut_in", "--out", str(out)]) == 0
+    assert main(["acc", "--maneuvers", "acc_cut_in", "--no-platoon", "--out", str(out)]) == 0
     study = json.loads((out / "acc.json").read_text())
     rows = study["maneuvers"]["acc_cut_in"]["controllers"]
     assert set(rows) == {"mpc", "acc"}

@@ -7,9 +7,12 @@ import sys
 import time
 from pathlib import Path
 
+from speedmpc.models.dynamics import build_vehicle
 from speedmpc.models.errors import SpeedmpcError
+from speedmpc.models.vehicle_file import load_vehicle
 from speedmpc.mpc.atomic import OutputFolder
 from speedmpc.mpc.reporting.acc import write_acc
+from speedmpc.mpc.simulation import platoon_study
 from speedmpc.mpc.simulation.scenario_run import run_scenario
 from speedmpc.scenarios.scenario import bundled_maneuver_names, load_scenario
 
@@ -39,7 +42,15 @@ def acc_command(args) -> int:
                 maneuvers.append((name, scenario.description, results))
                 print(f"{name}: " + "; ".join(f"{c} {int(r.metrics['fallbacks'])} fallbacks"
                                               for c, r in results.items()), flush=True)
-            paths = write_acc(out, maneuvers, {"maneuvers": chosen})
+            platoon = []
+            if not args.no_platoon:
+                model = build_vehicle(load_vehicle("car"))
+                platoon = platoon_study.speedmpc_rows(model, progress=lambda m: print(m, flush=True))
+                try:
+                    platoon += platoon_study.sumo_rows(progress=lambda m: print(m, flush=True))
+                except ImportError as exc:
+                    print(f"speedmpc: the SUMO platoon is skipped: {exc}", file=sys.stderr)
+            paths = write_acc(out, maneuvers, {"maneuvers": chosen}, platoon)
     except ManeuverFailed as exc:
         print(f"speedmpc: run failed: {exc}", file=sys.stderr)
         return 1

@@ -1,9 +1,12 @@
 """Write the outputs of ``speedmpc acc`` (all atomically).
 
 ``acc.json`` (per maneuver and controller: the car-following metrics of
-:mod:`speedmpc.mpc.simulation.following` and the step's fallbacks and solve times), ``acc.md``
-(the same as tables) and ``<maneuver>.png`` (gap, speeds, and acceleration against the ISO 15622
-envelope over time). Units are in the names.
+:mod:`speedmpc.mpc.simulation.following` and the step's fallbacks and solve times; per platoon
+run of :mod:`speedmpc.mpc.simulation.platoon_study`: ``simulation``, ``controller``,
+``time_gap_s``, ``amplification``, ``max_gamma`` and how they were measured), ``acc.md`` (the
+same as tables), ``<maneuver>.png`` (gap, speeds, and acceleration against the ISO 15622
+envelope over time) and ``platoon.png`` (the oscillation along the platoon and ``|Γ|``).
+Units are in the names.
 """
 
 from __future__ import annotations
@@ -60,19 +63,55 @@ def maneuver_figure(name: str, description: str, results: dict) -> Figure:
     return fig
 
 
-def write_acc(out: str | Path, maneuvers: list[tuple[str, str, dict]], settings: dict) -> list[Path]:
-    """Write ``acc.json``, ``acc.md`` and one figure per maneuver ``(name, description, results)``."""
+def platoon_figure(rows: list[dict]) -> Figure:
+    """The oscillation amplitude along the platoon, and the measured or computed ``|Γ|``, per controller and gap."""
+    fig = Figure(figsize=(10.0, 4.5), layout="constrained")
+    along, gains = fig.subplots(1, 2)
+    styles = {1.0: "-", 1.5: "--", 2.0: ":"}
+    colors = {"mpc": "tab:blue", "acc": "tab:purple", "sumo_acc": "tab:red"}
+    for row in rows:
+        if row["simulation"] == "speedmpc" and row["controller"] == "sumo_acc":
+            continue  # the same speeds as SUMO's
+        label = f"{row['controller']} ({row['simulation']}), T = {row['time_gap_s']:g} s"
+        style, color = styles.get(row["time_gap_s"], "-"), colors.get(row["controller"], "0.3")
+        along.plot(range(len(row["amplitudes_mps"])), row["amplitudes_mps"], style, color=color, marker=".",
+                   label=label)
+        if "gamma" in row:
+            gains.plot(row["gamma_periods_s"], row["gamma"], style, color=color, marker="o", label=label)
+    along.set_xlabel("vehicle (0: the leader)")
+    along.set_ylabel("speed oscillation at the leader's frequency [m/s]")
+    gains.axhline(1.0, color="black", linewidth=0.6)
+    gains.set_xscale("log")
+    gains.set_xlabel("period of the leader's oscillation [s]")
+    gains.set_ylabel("|Γ| measured on the plant")
+    for axis in (along, gains):
+        axis.grid(True, alpha=0.3)
+    along.legend(fontsize="x-small")
+    gains.legend(fontsize="x-small")
+    return fig
+
+
+def write_acc(out: str | Path, maneuvers: list[tuple[str, str, dict]], settings: dict,
+              platoon: list[dict] | None = None) -> list[Path]:
+    """Write ``acc.json``, ``acc.md``, one figure per maneuver ``(name, description, results)`` and ``platoon.png``."""
     out = Path(out)
+    platoon = platoon or []
     table = {name: {"description": description, "controllers": maneuver_rows(results)}
              for name, description, results in maneuvers}
-    written = [write_text(out / "acc.json", json.dumps(json_safe({"settings": settings, "maneuvers": table}),
-                                                       indent=2) + "\n")]
+    study = {"settings": settings, "maneuvers": table, "platoon": platoon}
+    written = [write_text(out / "acc.json", json.dumps(json_safe(study), indent=2) + "\n")]
     columns = ["controller", *FOLLOWING_METRIC_NAMES, *STEP_METRICS]
     lines = ["# ACC maneuvers", "", "Car-following metrics per maneuver and controller (definitions in "
              "`mpc/simulation/following.py`; `speedmpc acc`).", ""]
     for name, entry in table.items():
         rows = [{"controller": c, **row} for c, row in entry["controllers"].items()]
         lines += [f"## {name}", "", entry["description"], "", markdown_table(rows, columns)]
+    if platoon:
+        lines += ["## Platoon", "", "Eight cars behind a leader oscillating ±0.5 m/s² with a 12 s period "
+                  "(`mpc/simulation/platoon_study.py`); `amplification` <= 1 and `max_gamma` <= 1: string-stable.",
+                  "", markdown_table(platoon, ["simulation", "controller", "time_gap_s", "amplification", "max_gamma",
+                                               "gamma_source"])]
+        written.append(save_figure(platoon_figure(platoon), out / "platoon.png", dpi=110))
     written.append(write_text(out / "acc.md", "\n".join(lines)))
     for name, description, results in maneuvers:
         written.append(save_figure(maneuver_figure(name, description, results), out / f"{name}.png", dpi=110))

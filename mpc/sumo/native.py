@@ -138,13 +138,14 @@ def _xml_number(value: float) -> str:
     return repr(float(value))
 
 
-def cc_vtype_xml(vtype_id: str, settings: SumoCC) -> str:
+def cc_vtype_xml(vtype_id: str, settings: SumoCC, **extra: float) -> str:
     """A ``<vType>`` of SUMO's CC model with the settings of ``settings`` (docs/lpf_sumo.md).
 
     ``accel``, ``decel``, ``maxSpeed``, ``tauEngine``, ``ccAccel``, ``ccDecel`` and ``kp`` are
     vType attributes; ``speedFactor = 1`` with ``speedDev = 0`` makes ``laneMaxV`` before the
     first controlled step the lane speed limit, as :mod:`speedmpc.mpc.controllers.lpf.laws` assumes. ``uMin`` and
-    ``uMax`` are vehicle parameters (:func:`activate_cc`).
+    ``uMax`` are vehicle parameters (:func:`activate_cc`). ``extra`` adds attributes (e.g.
+    ``minGap``, ``length``).
     """
     s = settings
     attributes = {
@@ -162,6 +163,7 @@ def cc_vtype_xml(vtype_id: str, settings: SumoCC) -> str:
         "speedFactor": "1",
         "speedDev": "0",
         "color": "0,160,0",
+        **{key: _xml_number(value) for key, value in extra.items()},
     }
     return "<vType " + " ".join(f'{k}="{v}"' for k, v in attributes.items()) + "/>"
 
@@ -315,6 +317,77 @@ def run_sumo_cc(
     return SumoCCRun(t=t, v=v, a=a, controller_accel=u, s=s, desired=desired, sumo_time0=time0)
 
 
+@dataclass
+class SumoPlatoonRun:
+    """Per-step record of a SUMO platoon: the leader (row 0) and the CC followers with their ACC, in order.
+
+    Attributes
+    ----------
+    t : numpy.ndarray
+        Time [s] from the first controlled step, ``n + 1`` values.
+    speeds, positions : numpy.ndarray
+        ``(followers + 1, n + 1)``: speeds [m/s] and lane positions of the fronts [m] SUMO reports.
+    """
+
+    t: np.ndarray
+    speeds: np.ndarray
+    positions: np.ndarray
+
+
+def run_sumo_acc_platoon(settings: SumoCC, headway: float, leader_speed: Callable[[float], float], followers: int,
+                         duration: float, speed0: float, desired: float, length: float, min_gap: float,
+                         network: str | Path | None = None) -> SumoPlatoonRun:
+    """Run a platoon of SUMO CC vehicles with their ACC (``ccac = 1``, ``ccaht = headway``) behind a leader.
+
+    The leader (SUMO's default model, speed mode 0) is driven by ``setSpeed(leader_speed(t[k]))``
+    before step ``k``; the followers start at ``speed0`` at the ACC's equilibrium gap
+    ``min_gap + 2 + headway speed0`` with the desired speed ``desired``. Every vehicle is ``length``
+    long; the followers' ``minGap`` is ``min_gap``.
+    """
+    libsumo = import_libsumo()
+    dt = settings.dt
+    n = int(math.ceil(duration / dt - 1e-9))
+    spacing = min_gap + 2.0 + headway * speed0 + length
+    ids = ["leader"] + [f"f{i}" for i in range(1, followers + 1)]
+    with tempfile.TemporaryDirectory(prefix="speedmpc_sumo_") as tmp:
+        routes = Path(tmp) / "platoon.rou.xml"
+        vehicles = [f'    <vehicle id="{vid}" type="{"lead_type" if i == 0 else "cc_type"}" route="reference_route" '
+                    f'depart="0" departPos="{_xml_number((followers - i) * spacing + length)}" '
+                    f'departSpeed="{_xml_number(speed0)}" departLane="0"/>' for i, vid in enumerate(ids)]
+        routes.write_text(
+            "<routes>\n"
+            f"    {cc_vtype_xml('cc_type', settings, minGap=min_gap, length=length)}\n"
+            f'    <vType id="lead_type" accel="10" decel="10" emergencyDecel="10" sigma="0" maxSpeed="60" '
+            f'speedFactor="1" speedDev="0" length="{_xml_number(length)}"/>\n'
+            f'    <route id="reference_route" edges="{REFERENCE_EDGE}"/>\n' + "\n".join(vehicles) + "\n</routes>\n",
+            encoding="utf-8",
+        )
+        command = ["sumo", "--net-file", str(network or bundled_network()), "--route-files", str(routes),
+                   "--step-length", _xml_number(dt), "--collision.action", "none", *_QUIET]
+        libsumo.start(command)
+        try:
+            libsumo.lane.setMaxSpeed(f"{REFERENCE_EDGE}_0", settings.lane_speed_limit)
+            libsumo.simulationStep()
+            if set(libsumo.vehicle.getIDList()) != set(ids):
+                raise RuntimeError("run_sumo_acc_platoon: SUMO did not insert every vehicle in its first step")
+            libsumo.vehicle.setSpeedMode("leader", 0)
+            for vid in ids[1:]:
+                activate_cc(libsumo, vid, settings, desired)
+                libsumo.vehicle.setParameter(vid, "carFollowModel.ccaht", _xml_number(headway))
+            t = np.arange(n + 1) * dt
+            speeds, positions = np.zeros((len(ids), n + 1)), np.zeros((len(ids), n + 1))
+            for k in range(n + 1):
+                for i, vid in enumerate(ids):
+                    speeds[i, k] = libsumo.vehicle.getSpeed(vid)
+                    positions[i, k] = libsumo.vehicle.getLanePosition(vid)
+                if k < n:
+                    libsumo.vehicle.setSpeed("leader", float(leader_speed(float(t[k]))))
+                    libsumo.simulationStep()
+        finally:
+            libsumo.close()
+    return SumoPlatoonRun(t, speeds, positions)
+
+
 __all__ = [
     "EGO_EDGE",
     "INSTALL_HINT",
@@ -322,11 +395,13 @@ __all__ = [
     "REFERENCE_EDGE",
     "ROAD_LENGTH",
     "SumoCCRun",
+    "SumoPlatoonRun",
     "SumoNotAvailableError",
     "activate_cc",
     "build_network",
     "bundled_network",
     "cc_vtype_xml",
+    "run_sumo_acc_platoon",
     "import_libsumo",
     "import_traci",
     "run_sumo_cc",
