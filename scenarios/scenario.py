@@ -450,6 +450,15 @@ FIELDS = (
         default_note="not run",
     ),
     FieldDoc(
+        "controllers.sumo_acc",
+        "Run SUMO's ACC (its CC model with the ACC active; needs a `[lead]`), costed on the vehicle, with these "
+        "settings.",
+        kind="table",
+        allowed="settings listed below",
+        required=False,
+        default_note="not run",
+    ),
+    FieldDoc(
         "open_loop",
         "The open-loop runs: one from standstill, or one per speed range.",
         kind="table",

@@ -264,3 +264,23 @@ def test_free_road_runs_have_no_lead_series():
     model = build_vehicle(scenario.vehicle)
     result = run_closed_loop(model, build_controller(scenario, model, "pi"), scenario.case)
     assert "gap" not in result.series and run_following_metrics(result.series) is None
+
+
+def test_sumo_acc_behind_the_lead_moves_as_sumo_and_settles_at_its_gap():
+    scenario = load_scenario("acc_grade_up")  # a lead at a constant 72 km/h (SUMO's ACC knows no grade)
+    model = build_vehicle(scenario.vehicle)
+    from speedmpc.mpc.controllers.registry import REGISTRY
+
+    result = REGISTRY["sumo_acc"].run_baseline(scenario, model, scenario.case)
+    s = result.series
+    dt = s["t"][1] - s["t"][0]
+    np.testing.assert_allclose(np.diff(s["s"]), s["v"][1:] * dt, atol=1e-9)  # SUMO's Euler update
+    late = s["t"] > 30.0  # settled from the 35 m start (the spacing error decays with lambda = 0.1 1/s)
+    np.testing.assert_allclose(s["gap"][late], 2.5 + 2.0 + 1.5 * s["v"][late], atol=0.05)
+    assert run_following_metrics(s)["collisions"] == 0
+
+
+def test_sumo_acc_needs_a_lead():
+    scenario = parse_scenario({**BASE, "controllers": {"sumo_acc": {}}}, "x.toml")
+    with pytest.raises(ScenarioFileError, match=r"controllers\.sumo_acc.*\[lead\]"):
+        check_controller_tables(scenario)

@@ -163,7 +163,7 @@ def test_acc_cli_writes_the_study(capsys, tmp_path):
     assert main(["acc", "--maneuvers", "acc_cut_in", "--no-platoon", "--out", str(out)]) == 0
     study = json.loads((out / "acc.json").read_text())
     rows = study["maneuvers"]["acc_cut_in"]["controllers"]
-    assert set(rows) == {"mpc", "acc"}
+    assert set(rows) == {"mpc", "acc", "sumo_acc"}
     for row in rows.values():
         assert {"collisions", "takeover_requests", "envelope_violations", "min_gap_m", "min_time_gap_s",
                 "min_ttc_s", "required_decel_mps2"} <= set(row)

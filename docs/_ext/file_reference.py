@@ -31,7 +31,7 @@ from speedmpc.models import vehicle_file
 from speedmpc.models.vehicle_file import ENTRY_FIELDS, FILE_FIELDS, SCHEMA, SECTION_MEANINGS
 from speedmpc.mpc.controllers import registry
 from speedmpc.mpc.controllers.acc.gap_feedback import GapFeedbackSettings
-from speedmpc.mpc.controllers.lpf.laws import SumoCC, ThesisLPF
+from speedmpc.mpc.controllers.lpf.laws import SumoACC, SumoCC, ThesisLPF
 from speedmpc.mpc.controllers.nmpc.controller import SOLVERS, MPCSettings
 from speedmpc.mpc.controllers.pi.controller import ANTI_WINDUP, PISettings
 from speedmpc.mpc.eco.controller import TRACKING_DEFAULTS
@@ -356,6 +356,12 @@ def controller_pages() -> list[str]:
         "`GapFeedbackSettings` except `sample_time` and `comfort` (from the scenario).",
         "",
         *_table(_settings_rows(GapFeedbackSettings, "acc", acc_names)),
+        "### `[controllers.sumo_acc]`",
+        "",
+        "SUMO's ACC ({doc}`../acc`), a kinematic trajectory costed on the vehicle as the LPF's, with SUMO's CC "
+        "settings of the vehicle class (`[controllers.lpf]`) and these:",
+        "",
+        *_table(_settings_rows(SumoACC, "sumo_acc", [f.name for f in dataclasses.fields(SumoACC)])),
     ]
     return lines
 

@@ -15,6 +15,9 @@ Controller tables of a scenario file map onto the controllers' settings:
 * ``[controllers.acc]``: any :class:`speedmpc.mpc.controllers.acc.gap_feedback.GapFeedbackSettings`
   field except ``sample_time`` and ``comfort`` (the constant-time-gap ACC; a scenario with a
   ``[lead]``);
+* ``[controllers.sumo_acc]``: any :class:`speedmpc.mpc.controllers.lpf.laws.SumoACC` field (SUMO's
+  ACC behind the scenario's ``[lead]``, costed on the vehicle; SUMO's CC settings of the vehicle
+  class);
 * ``[controllers.lpf]``: ``model`` (``"sumo"``: SUMO's CC with the vType defaults of the
   vehicle class, or ``"thesis"``) and that model's settings (e.g. ``tau_engine``,
   ``speed_checks``).
@@ -36,8 +39,8 @@ from speedmpc.models.errors import SettingError
 from speedmpc.models.trim import cruise_point
 from speedmpc.mpc.controllers.acc.gap_feedback import GapFeedbackACC, GapFeedbackSettings
 from speedmpc.mpc.controllers.base import Controller
-from speedmpc.mpc.controllers.lpf.costing import run_lpf
-from speedmpc.mpc.controllers.lpf.laws import SumoCC, ThesisLPF
+from speedmpc.mpc.controllers.lpf.costing import run_lpf, run_sumo_acc
+from speedmpc.mpc.controllers.lpf.laws import SumoACC, SumoCC, ThesisLPF
 from speedmpc.mpc.controllers.nmpc.controller import MPCController, MPCSettings
 from speedmpc.mpc.controllers.pi.controller import PIController, PISettings
 from speedmpc.mpc.controllers.pi.tuning import tune_pi
@@ -267,6 +270,18 @@ def _build_acc(scenario: Scenario, model: VehicleModel) -> GapFeedbackACC:
     return GapFeedbackACC(model, _acc_settings(scenario, scenario.controllers.get("acc", {})))
 
 
+def _sumo_acc_settings(scenario: Scenario, table: dict) -> SumoACC:
+    if scenario.case.lead is None:
+        raise ScenarioFileError(scenario.path, "controllers.sumo_acc", table,
+                                "SUMO's ACC follows a lead vehicle: the scenario needs a [lead] table")
+    return _settings(scenario, "sumo_acc", SumoACC, table, {})
+
+
+def _run_sumo_acc(scenario: Scenario, model: VehicleModel, case: DrivingCase) -> RunResult:
+    cc = SumoCC.truck() if scenario.heavy else SumoCC.passenger()
+    return run_sumo_acc(model, case, cc, _sumo_acc_settings(scenario, scenario.controllers["sumo_acc"]))
+
+
 def _run_lpf(scenario: Scenario, model: VehicleModel, case: DrivingCase) -> RunResult:
     return run_lpf(model, case, lpf_settings(scenario, scenario.controllers["lpf"]))
 
@@ -306,6 +321,7 @@ REGISTRY: dict[str, ControllerEntry] = {
     "lpf": ControllerEntry("lpf", lpf_settings, run_baseline=_run_lpf),
     "eco": ControllerEntry("eco", _check_eco_table, build=_build_eco),
     "acc": ControllerEntry("acc", _check_acc_table, build=_build_acc),
+    "sumo_acc": ControllerEntry("sumo_acc", _sumo_acc_settings, run_baseline=_run_sumo_acc),
 }
 """The controllers by table name, in the order of :data:`speedmpc.scenarios.scenario.CONTROLLERS`."""
 FEEDBACK_CONTROLLERS = tuple(name for name, entry in REGISTRY.items() if entry.feedback)

@@ -20,7 +20,7 @@ import numpy as np
 from speedmpc.models.dynamics import VehicleModel
 from speedmpc.models.gears import Gearbox
 from speedmpc.mpc.controllers.base import OK
-from speedmpc.mpc.controllers.lpf.laws import SumoCC, ThesisLPF, simulate_lpf
+from speedmpc.mpc.controllers.lpf.laws import SumoACC, SumoCC, ThesisLPF, simulate_lpf, sumo_acc_step
 from speedmpc.mpc.controllers.pi.controller import ForceMap
 from speedmpc.mpc.simulation.closed_loop import ResultKind, RunResult, initial_state
 from speedmpc.mpc.simulation.metrics import compute_metrics
@@ -54,6 +54,48 @@ def run_lpf(
                        by_position=True)
     step_time = (time.perf_counter() - start) / max(len(lpf.t) - 1, 1)
     return cost_trajectory(model, case, lpf.t, lpf.v, lpf.s, lpf.a, settings.dt, step_time, name, "LPF")
+
+
+def run_sumo_acc(model: VehicleModel, case: DrivingCase, settings: SumoCC, acc: SumoACC,
+                 name: str = "sumo_acc") -> RunResult:
+    """SUMO's ACC behind the case's lead (:func:`~speedmpc.mpc.controllers.lpf.laws.sumo_acc_step`), costed.
+
+    The kinematic vehicle starts at the case's initial speed and position and moves as SUMO
+    moves it (``x += v_next dt``); at every step of ``settings.dt`` its radar (the case's, through
+    a :class:`~speedmpc.scenarios.lead.LeadTracker` at that step) reports the lead, whose gap
+    less ``acc.min_gap`` is SUMO's gap (a free lane: the cruise law alone). The desired speed is
+    the case's reference. The result's series carry the true gap, lead speed and acceleration
+    of :data:`~speedmpc.mpc.simulation.closed_loop.LEAD_SERIES` at its samples.
+    """
+    if case.lead is None:
+        raise ValueError("run_sumo_acc: the case has no lead (a [lead] table)")
+    dt = settings.dt
+    if settings.speed_checks:
+        settings = settings.with_changes(lane_speed_limit=case.reference(0.0, case.position0))
+    tracker = case.lead.tracker(case.duration, dt)
+    n = int(np.ceil(case.duration / dt - 1e-9))
+    t = np.arange(n + 1) * dt
+    v, s, a = np.zeros(n + 1), np.zeros(n + 1), np.zeros(n)
+    lead = {key: np.full(n + 1, np.nan) for key in ("gap", "lead_speed", "lead_accel")}
+    v[0], s[0] = case.speed0, case.position0
+    a_prev, lane_max = 0.0, settings.lane_speed_limit
+    start = time.perf_counter()
+    for k in range(n + 1):
+        truth, seen = tracker.measure(float(t[k]), float(s[k]))
+        if truth is not None:
+            lead["gap"][k], lead["lead_speed"][k], lead["lead_accel"][k] = truth.gap, truth.speed, truth.accel
+        if k == n:
+            break
+        desired = case.reference(float(t[k]), float(s[k]))
+        gap, speed = (np.inf, 0.0) if seen is None else (seen.gap - acc.min_gap, seen.speed)
+        v[k + 1], a_prev = sumo_acc_step(settings, v[k], a_prev, desired, lane_max, gap, speed, acc.headway, acc.lam)
+        a[k] = a_prev
+        s[k + 1] = s[k] + v[k + 1] * dt
+        lane_max = desired
+    step_time = (time.perf_counter() - start) / max(n, 1)
+    result = cost_trajectory(model, case, t, v, s, a, dt, step_time, name, "SUMO ACC")
+    result.series.update(lead)
+    return result
 
 
 def cost_trajectory(

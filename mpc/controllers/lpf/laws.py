@@ -303,6 +303,24 @@ def sumo_cc_step(settings: SumoCC, v: float, a_prev: float, desired: float, lane
     return v_next, (v_next - v) / dt
 
 
+@dataclass(frozen=True)
+class SumoACC:
+    """The ACC settings of SUMO's CC model beside its :class:`SumoCC` ones (docs/acc.md)."""
+
+    headway: float = 1.5
+    """``ccAccHeadwayTime`` h [s] (TraCI ``ccaht``)."""
+    lam: float = 0.1
+    """The vType's ``lambda`` [1/s]: the gain on the spacing error."""
+    min_gap: float = 2.5
+    """The vType's ``minGap`` [m] (SUMO's passenger default): SUMO's gap is the bumper gap less it."""
+
+    def __post_init__(self):
+        for name, unit in (("headway", "s"), ("lam", "1/s")):
+            _positive("SumoACC", name, getattr(self, name), unit)
+        _check("SumoACC", "min_gap", self.min_gap, is_real(self.min_gap) and 0 <= self.min_gap < math.inf,
+               "must be a finite number of metres >= 0")
+
+
 SUMO_ACC_RANGE = 250.0
 """Gap [m] beyond which SUMO's CC model applies its cruise law alone (``MSCFModel_CC::_v``)."""
 SUMO_ACC_SPACING = 2.0
