@@ -166,6 +166,6 @@ def test_acc_cli_writes_the_study(capsys, tmp_path):
     assert set(rows) == {"mpc", "acc", "sumo_acc"}
     for row in rows.values():
         assert {"collisions", "takeover_requests", "envelope_violations", "min_gap_m", "min_time_gap_s",
-                "min_ttc_s", "required_decel_mps2"} <= set(row)
+                "min_ttc_s", "required_decel_mps2", "fallbacks", "not_ok_samples"} <= set(row)
         assert row["collisions"] == 0
     assert (out / "acc_cut_in.png").stat().st_size > 0 and "acc_cut_in" in (out / "acc.md").read_text()

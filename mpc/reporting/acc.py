@@ -18,11 +18,14 @@ from matplotlib.figure import Figure
 
 from speedmpc.models.constants import KMH
 from speedmpc.mpc.atomic import save_figure, write_text
+from speedmpc.mpc.controllers.base import OK
 from speedmpc.mpc.reporting.formats import controller_colors, json_safe, markdown_table
 from speedmpc.mpc.simulation.following import FOLLOWING_METRIC_NAMES, envelope, run_following_metrics
 
 STEP_METRICS = ("fallbacks", "deadline_misses", "solve_time_median_ms", "solve_time_p99_ms")
-"""Metrics of the controller's computation reported beside the car-following ones."""
+"""Metrics of the controller's computation reported beside the car-following ones, with ``not_ok_samples``
+(samples whose status is not ``ok``: an MPC step at its iteration cap, a costed sample the vehicle cannot
+deliver)."""
 
 
 def maneuver_rows(results: dict) -> dict[str, dict]:
@@ -30,7 +33,9 @@ def maneuver_rows(results: dict) -> dict[str, dict]:
     rows = {}
     for name, result in results.items():
         following = run_following_metrics(result.series) or {}
-        rows[name] = {**following, **{m: result.metrics[m] for m in STEP_METRICS}, "status": result.status}
+        not_ok = int(sum(status != OK for status in result.series["solver_status"]))
+        rows[name] = {**following, **{m: result.metrics[m] for m in STEP_METRICS}, "not_ok_samples": not_ok,
+                      "status": result.status}
     return rows
 
 
@@ -100,7 +105,7 @@ def write_acc(out: str | Path, maneuvers: list[tuple[str, str, dict]], settings:
              for name, description, results in maneuvers}
     study = {"settings": settings, "maneuvers": table, "platoon": platoon}
     written = [write_text(out / "acc.json", json.dumps(json_safe(study), indent=2) + "\n")]
-    columns = ["controller", *FOLLOWING_METRIC_NAMES, *STEP_METRICS]
+    columns = ["controller", *FOLLOWING_METRIC_NAMES, *STEP_METRICS, "not_ok_samples"]
     lines = ["# ACC maneuvers", "", "Car-following metrics per maneuver and controller (definitions in "
              "`mpc/simulation/following.py`; `speedmpc acc`).", ""]
     for name, entry in table.items():
