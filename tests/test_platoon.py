@@ -91,3 +91,25 @@ def test_platoon_gaps_and_the_time_gap_ACC_string_stability():
         assert all(np.min(r.series["gap"]) > 20.0 for r in run.followers)
     # the linearised law is string-unstable at 1 s and stable at 2 s: so is the platoon on the plant
     assert results[1.0] > 1.05 and results[2.0] < 1.0
+
+
+def test_the_platoon_co_simulated_in_sumo_is_speedmpc_s_platoon():
+    pytest.importorskip("libsumo", reason="SUMO is not installed: pip install -e '.[sumo]'")
+    from speedmpc.mpc.sumo.platoon import run_platoon_in_sumo
+
+    model = build_vehicle(load_vehicle("car"))
+    comfort = ComfortLimits(1.8, 3.3, 2.0)
+    leader = LeadVehicle(0.0, 0.0, 20.0, oscillation=(0.5, 12.0, 10.0))
+
+    def followers():
+        return [GapFeedbackACC(model, GapFeedbackSettings(time_gap=1.0, comfort=comfort)) for _ in range(3)]
+
+    own = run_platoon(model, followers(), leader, 25.0, 60.0, lambda v: 5.0 + v, comfort)
+    sumo = run_platoon_in_sumo(model, followers(), leader, 25.0, 60.0, lambda v: 5.0 + v, comfort)
+    np.testing.assert_array_equal(sumo.leader_speed, own.leader_speed)  # SUMO drives the leader's profile
+    # the followers differ only by the leader's position (SUMO's Euler update against the trapezoid): centimetres
+    for a, b in zip(own.followers, sumo.followers):
+        assert np.nanmax(np.abs(a.series["gap"] - b.series["gap"])) < 0.1
+        assert np.max(np.abs(a.series["v"] - b.series["v"])) < 0.05
+    np.testing.assert_allclose(oscillation_amplitudes(sumo, 12.0, 30.0), oscillation_amplitudes(own, 12.0, 30.0),
+                               rtol=0.01)

@@ -11,6 +11,7 @@ from speedmpc.models.dynamics import build_vehicle
 from speedmpc.models.errors import SpeedmpcError
 from speedmpc.models.vehicle_file import load_vehicle
 from speedmpc.mpc.atomic import OutputFolder
+from speedmpc.mpc.errors import SumoNotAvailableError
 from speedmpc.mpc.reporting.acc import write_acc
 from speedmpc.mpc.simulation import platoon_study
 from speedmpc.mpc.simulation.scenario_run import run_scenario
@@ -45,11 +46,13 @@ def acc_command(args) -> int:
             platoon = []
             if not args.no_platoon:
                 model = build_vehicle(load_vehicle("car"))
-                platoon = platoon_study.speedmpc_rows(model, progress=lambda m: print(m, flush=True))
+                show = lambda message: print(message, flush=True)  # noqa: E731
                 try:
-                    platoon += platoon_study.sumo_rows(progress=lambda m: print(m, flush=True))
-                except ImportError as exc:
-                    print(f"speedmpc: the SUMO platoon is skipped: {exc}", file=sys.stderr)
+                    platoon = platoon_study.speedmpc_rows(model, progress=show)
+                    platoon += platoon_study.sumo_rows(progress=show)
+                except SumoNotAvailableError as exc:  # the sumo extra is missing: speedmpc's own platoon only
+                    print(f"speedmpc: the SUMO platoons are skipped: {exc}", file=sys.stderr)
+                    platoon = platoon_study.speedmpc_rows(model, progress=show, in_sumo=False)
             paths = write_acc(out, maneuvers, {"maneuvers": chosen}, platoon)
     except ManeuverFailed as exc:
         print(f"speedmpc: run failed: {exc}", file=sys.stderr)

@@ -75,8 +75,8 @@ def platoon_figure(rows: list[dict]) -> Figure:
     styles = {1.0: "-", 1.5: "--", 2.0: ":"}
     colors = {"mpc": "tab:blue", "acc": "tab:purple", "sumo_acc": "tab:red"}
     for row in rows:
-        if row["simulation"] == "speedmpc" and row["controller"] == "sumo_acc":
-            continue  # the same speeds as SUMO's
+        if (row["simulation"] == "speedmpc") == (row["controller"] == "sumo_acc"):
+            continue  # SUMO's ACC drawn as SUMO ran it, the others as speedmpc did
         label = f"{row['controller']} ({row['simulation']}), T = {row['time_gap_s']:g} s"
         style, color = styles.get(row["time_gap_s"], "-"), colors.get(row["controller"], "0.3")
         along.plot(range(len(row["amplitudes_mps"])), row["amplitudes_mps"], style, color=color, marker=".",

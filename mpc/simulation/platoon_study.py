@@ -8,6 +8,9 @@ Eight cars follow a leader at 72 km/h whose acceleration oscillates by 0.5 m/s²
   ACC; ``max_gamma`` is :func:`~speedmpc.mpc.simulation.string_stability.measured_gamma` over
   :data:`GAMMA_PERIODS`, and for the constant-time-gap ACC also on the linearised vehicle
   (``max_gamma_linearised``, python-control);
+* the same two platoons co-simulated in a running SUMO (:func:`speedmpc.mpc.sumo.platoon.run_platoon_in_sumo`:
+  each follower's plant imposed on its SUMO vehicle, its radar reading SUMO, SUMO driving the leader),
+  with the ``max_gamma`` of the controller measured in speedmpc;
 * SUMO's ACC in a running SUMO (:func:`speedmpc.mpc.sumo.native.run_sumo_acc_platoon`) and the
   same platoon in Python (:func:`~speedmpc.mpc.simulation.platoon.sumo_acc_platoon`), whose
   speeds must be SUMO's; ``max_gamma`` from its exact linear law (python-control) over
@@ -76,8 +79,10 @@ def _controllers(model: VehicleModel, kind: str, time_gap: float) -> Callable[[]
     return lambda: MPCController(model, settings, fallback)
 
 
-def speedmpc_rows(model: VehicleModel, progress=print) -> list[dict]:
-    """The platoon rows of speedmpc's own simulation (the MPC following the lead and the constant-time-gap ACC)."""
+def speedmpc_rows(model: VehicleModel, progress=print, in_sumo: bool = True) -> list[dict]:
+    """The platoon rows of the MPC following the lead and the constant-time-gap ACC: speedmpc's own simulation,
+    and with ``in_sumo`` the same platoon co-simulated in SUMO (which raises
+    :class:`~speedmpc.mpc.errors.SumoNotAvailableError` without SUMO)."""
     rows = []
     for time_gap in TIME_GAPS:
         for kind in ("mpc", "acc"):
@@ -100,7 +105,25 @@ def speedmpc_rows(model: VehicleModel, progress=print) -> list[dict]:
             progress(f"platoon {kind} T = {time_gap:g} s: amplification {row['amplification']:.3f}, "
                      f"max |Γ| {row['max_gamma']:.3f}")
             rows.append(row)
+            if in_sumo:
+                rows.append(_in_sumo(model, make, time_gap, desired, row, kind, progress))
     return rows
+
+
+def _in_sumo(model, make, time_gap, desired, own: dict, kind: str, progress) -> dict:
+    """The platoon of ``own`` co-simulated in SUMO."""
+    from speedmpc.mpc.sumo.platoon import run_platoon_in_sumo  # the sumo extra
+
+    run = run_platoon_in_sumo(model, [make() for _ in range(FOLLOWERS)], leader(), SET_SPEED, DURATION, desired,
+                              COMFORT)
+    amplitudes = oscillation_amplitudes(run, PERIOD, SETTLE)
+    row = {"simulation": "sumo", "controller": kind, "time_gap_s": time_gap,
+           "amplification": amplification(amplitudes), "max_gamma": own["max_gamma"],
+           "amplitudes_mps": amplitudes.tolist(), "gamma_source": "measured on the plant (speedmpc)",
+           "fallbacks": int(sum(r.metrics["fallbacks"] for r in run.followers)),
+           "collisions": int(sum(np.any(r.series["gap"] <= 0) for r in run.followers))}
+    progress(f"platoon {kind} in SUMO T = {time_gap:g} s: amplification {row['amplification']:.3f}")
+    return row
 
 
 def _leader_speed(step: float) -> Callable[[float], float]:
@@ -109,7 +132,8 @@ def _leader_speed(step: float) -> Callable[[float], float]:
 
 
 def sumo_rows(progress=print) -> list[dict]:
-    """The platoon rows of SUMO's ACC: in a running SUMO, and in Python (raises ImportError without SUMO)."""
+    """The platoon rows of SUMO's ACC: in a running SUMO, and in Python (raises
+    :class:`~speedmpc.mpc.errors.SumoNotAvailableError` without SUMO)."""
     from speedmpc.mpc.sumo.native import run_sumo_acc_platoon  # the sumo extra
 
     settings = SumoCC.passenger().with_changes(dt=0.1, lane_speed_limit=36.0)
