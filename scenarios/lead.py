@@ -182,9 +182,9 @@ class LeadTracker:
         for index, vehicle in enumerate(self.traffic.vehicles):
             if t < vehicle.appear - 1e-9 or t >= vehicle.leave - 1e-9:
                 continue
-            if self._anchor[index] is None:
-                self._anchor[index] = ego_position + vehicle.gap0 - self._state(index, t)[0]
             travelled, speed, before = self._state(index, t)
+            if self._anchor[index] is None:
+                self._anchor[index] = ego_position + vehicle.gap0 - travelled
             gap = self._anchor[index] + travelled - ego_position
             if nearest is None or gap < nearest.gap:
                 nearest = LeadTruth(gap, speed, (speed - before) / self.sample_time, index)

@@ -602,7 +602,7 @@ def _lead(r: FileReader, raw: dict, duration: float, speed0: float) -> LeadTraff
     if duration > MAX_LEAD_DURATION:
         r.fail("duration", duration, f"a run with a [lead] lasts at most {MAX_LEAD_DURATION:g} s")
     max_speed = r.field(table, "lead.max_speed_kmh") * KMH
-    speed = r.field(table, "lead.initial_speed_kmh", speed0 / KMH if "initial_speed_kmh" not in table else None)
+    speed = r.field(table, "lead.initial_speed_kmh", speed0 / KMH)  # the ego's when not given
     steps = ()
     if "accel" in table:
         steps = tuple(r.pairs(table, "lead.accel", "time s", "accel m/s^2", x_low=0.0, x_high=MAX_LEAD_DURATION,

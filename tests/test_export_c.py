@@ -14,6 +14,7 @@ import subprocess
 
 import numpy as np
 import pytest
+from recording import RecordingMPC
 
 from speedmpc.models import build_vehicle
 from speedmpc.mpc.codegen.binding import ExportedPlant, build_export, replay_in_c
@@ -31,19 +32,6 @@ from speedmpc.scenarios.errors import ScenarioFileError
 from speedmpc.scenarios.scenario import load_scenario, parse_scenario
 
 SCENARIO = "car_steps_hill"
-
-
-class RecordingMPC(nmpc.MPCController):
-    """The Python MPC, keeping every observation and command."""
-
-    def reset(self):
-        super().reset()
-        self.log = []
-
-    def step(self, observation):
-        command = super().step(observation)
-        self.log.append((observation, command))
-        return command
 
 
 def _scenario(solver: str):

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from speedmpc.models.dynamics import build_vehicle
-from speedmpc.mpc.controllers.registry import build_controller, check_controller_tables
+from speedmpc.mpc.controllers.registry import REGISTRY, build_controller, check_controller_tables
 from speedmpc.mpc.simulation.closed_loop import run_closed_loop
 from speedmpc.mpc.simulation.following import (
     envelope,
@@ -269,8 +269,6 @@ def test_free_road_runs_have_no_lead_series():
 def test_sumo_acc_behind_the_lead_moves_as_sumo_and_settles_at_its_gap():
     scenario = load_scenario("acc_grade_up")  # a lead at a constant 72 km/h (SUMO's ACC knows no grade)
     model = build_vehicle(scenario.vehicle)
-    from speedmpc.mpc.controllers.registry import REGISTRY
-
     result = REGISTRY["sumo_acc"].run_baseline(scenario, model, scenario.case)
     s = result.series
     dt = s["t"][1] - s["t"][0]

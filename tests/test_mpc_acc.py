@@ -9,6 +9,7 @@ import math
 
 import numpy as np
 import pytest
+from recording import RecordingMPC
 
 from speedmpc.models.dynamics import build_vehicle
 from speedmpc.models.trim import cruise_point
@@ -22,17 +23,6 @@ from speedmpc.mpc.simulation.closed_loop import run_closed_loop
 from speedmpc.mpc.simulation.following import run_following_metrics
 from speedmpc.scenarios.lead import LeadMeasurement
 from speedmpc.scenarios.scenario import bundled_maneuver_names, load_scenario, parse_scenario
-
-
-class RecordingMPC(MPCController):
-    def reset(self):
-        super().reset()
-        self.log = []
-
-    def step(self, observation):
-        command = super().step(observation)
-        self.log.append((observation, command))
-        return command
 
 
 def _maneuver(name: str, **mpc):

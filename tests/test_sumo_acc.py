@@ -16,7 +16,7 @@ import pytest
 
 libsumo = pytest.importorskip("libsumo", reason="SUMO is not installed: pip install -e '.[sumo]'")
 
-from speedmpc.mpc.controllers.lpf.laws import SumoCC, sumo_acc_step  # noqa: E402
+from speedmpc.mpc.controllers.lpf.laws import SumoACC, SumoCC, sumo_acc_step  # noqa: E402
 from speedmpc.mpc.sumo.native import bundled_network, cc_vtype_xml  # noqa: E402
 
 TOLERANCE = 1e-9
@@ -86,7 +86,7 @@ def test_sumo_acc_equals_real_sumo(kind, headway, lead_position, desired, speed_
     for k in range(steps):
         x_lead, v_lead = record[k, 1], record[k, 3]
         gap = x_lead - LENGTH - x - MIN_GAP
-        v, a = sumo_acc_step(settings, v, a, desired, lane_max, gap, v_lead, headway)
+        v, a = sumo_acc_step(settings, SumoACC(headway), v, a, desired, lane_max, gap, v_lead)
         x += v * settings.dt
         lane_max = desired
         speeds.append(v)

@@ -46,7 +46,9 @@ def acc_command(args) -> int:
             platoon = []
             if not args.no_platoon:
                 model = build_vehicle(load_vehicle("car"))
-                show = lambda message: print(message, flush=True)  # noqa: E731
+                def show(message):
+                    print(message, flush=True)
+
                 try:
                     platoon = platoon_study.speedmpc_rows(model, progress=show)
                     platoon += platoon_study.sumo_rows(progress=show)

@@ -158,7 +158,10 @@ class ClosedLoop:
     gives the same result, value for value; a caller may split the ``substeps`` of a sample
     into several ``advance`` calls (reading :attr:`x` in between) without changing it.
 
-    Parameters are those of :func:`run_closed_loop`.
+    Parameters are those of :func:`run_closed_loop`, and ``radar``: what the controller's radar
+    reads, an object with ``measure(t, ego_position) -> (LeadTruth | None, LeadMeasurement | None)``
+    (default: a :class:`~speedmpc.scenarios.lead.LeadTracker` of the case's lead, if it has one); a
+    follower in a platoon reads the vehicle ahead of it.
     """
 
     def __init__(
@@ -170,6 +173,7 @@ class ClosedLoop:
         method: str = "rk",
         start: LoopState | None = None,
         final_sample: bool = True,
+        radar=None,
     ):
         if case.speed_ref is None:
             raise ValueError("run_closed_loop: the case has no reference speed (an open-loop case)")
@@ -206,8 +210,10 @@ class ClosedLoop:
         self.last_sample = n if final_sample else n - 1
         """Index of the last sample recorded (a segment followed by another leaves out the one at its end)."""
         self._rows = {key: np.zeros(n + 1) for key in _ROWS}
-        self.lead = None if case.lead is None else case.lead.tracker(case.duration, ts)
-        """Where the vehicles ahead are (a case with a lead), else None."""
+        if radar is None and case.lead is not None:
+            radar = case.lead.tracker(case.duration, ts)
+        self.lead = radar
+        """The radar on the vehicles ahead (a case with a lead, or the ``radar`` given), else None."""
         if self.lead is not None:
             if start is not None:
                 raise ValueError("run_closed_loop: a case with a lead runs in one piece (no segments)")

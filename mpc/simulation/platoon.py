@@ -13,6 +13,7 @@ follower's oscillation is larger than the one of the vehicle ahead of it.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,7 +21,7 @@ import numpy as np
 from speedmpc.models.dynamics import VehicleModel
 from speedmpc.models.simulate import Profile
 from speedmpc.mpc.controllers.base import Controller
-from speedmpc.mpc.controllers.lpf.laws import SumoCC, sumo_acc_step
+from speedmpc.mpc.controllers.lpf.laws import SUMO_ACC_SPACING, SumoACC, SumoCC, sumo_acc_step
 from speedmpc.mpc.simulation.closed_loop import ClosedLoop, RunResult
 from speedmpc.scenarios.case import ComfortLimits, DrivingCase
 from speedmpc.scenarios.lead import LeadMeasurement, LeadTraffic, LeadTruth, LeadVehicle
@@ -86,14 +87,12 @@ def run_platoon(model: VehicleModel, controllers: list[Controller], leader: Lead
     n = len(controllers)
     loops = []
     for i, controller in enumerate(controllers):
+        first = i == 0  # sees the leader, through the case's lead; the others see the follower ahead
         case = DrivingCase(duration, Profile.constant(set_speed), speed0=leader.speed0, comfort=comfort,
                            position0=(n - 1 - i) * (gap + length),
-                           lead=LeadTraffic((LeadVehicle(0.0, gap if i == 0 else leader.gap0, leader.speed0,
-                                                         leader.accel_steps, leader.oscillation),)))
-        loop = ClosedLoop(model, controller, case)
-        if i > 0:
-            loop.lead = PredecessorRadar(loops[-1], length, controller.sample_time)
-        loops.append(loop)
+                           lead=LeadTraffic((dataclasses.replace(leader, gap0=gap),)) if first else None)
+        radar = None if first else PredecessorRadar(loops[-1], length, controller.sample_time)
+        loops.append(ClosedLoop(model, controller, case, radar=radar))
     while not loops[0].done:
         for loop in loops:
             loop.sample()
@@ -145,7 +144,8 @@ def sumo_acc_platoon(settings: SumoCC, headway: float, leader_speed, followers: 
     """
     dt = settings.dt
     n = int(np.ceil(duration / dt - 1e-9))
-    spacing = min_gap + 2.0 + headway * speed0 + length
+    acc = SumoACC(headway, min_gap=min_gap)
+    spacing = min_gap + SUMO_ACC_SPACING + headway * speed0 + length
     x = np.array([(followers - i) * spacing + length for i in range(followers + 1)])
     v, a = np.full(followers + 1, speed0), np.zeros(followers + 1)
     lane_max = np.full(followers + 1, settings.lane_speed_limit)
@@ -156,7 +156,7 @@ def sumo_acc_platoon(settings: SumoCC, headway: float, leader_speed, followers: 
         new_v = v.copy()
         new_v[0] = leader_speed(k * dt)
         for i in range(1, followers + 1):
-            new_v[i], a[i] = sumo_acc_step(settings, v[i], a[i], desired, lane_max[i], gaps[i - 1], v[i - 1], headway)
+            new_v[i], a[i] = sumo_acc_step(settings, acc, v[i], a[i], desired, lane_max[i], gaps[i - 1], v[i - 1])
         lane_max[1:] = desired
         v = new_v
         x = x + v * dt

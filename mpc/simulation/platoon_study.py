@@ -28,7 +28,7 @@ import numpy as np
 
 from speedmpc.models.constants import KMH
 from speedmpc.models.dynamics import VehicleModel
-from speedmpc.mpc.controllers.acc.gap_feedback import GapFeedbackACC, GapFeedbackSettings
+from speedmpc.mpc.controllers.acc.gap_feedback import STANDSTILL_GAP, GapFeedbackACC, GapFeedbackSettings
 from speedmpc.mpc.controllers.lpf.laws import SumoCC
 from speedmpc.mpc.controllers.nmpc.controller import MPCController, MPCSettings
 from speedmpc.mpc.controllers.pi.tuning import tune_pi
@@ -87,7 +87,8 @@ def speedmpc_rows(model: VehicleModel, progress=print, in_sumo: bool = True) -> 
     for time_gap in TIME_GAPS:
         for kind in ("mpc", "acc"):
             make = _controllers(model, kind, time_gap)
-            desired = lambda v, s0=5.0, t=time_gap: s0 + t * v  # noqa: E731 - both controllers' default policy
+            def desired(v, time_gap=time_gap):  # both controllers' default standstill gap
+                return STANDSTILL_GAP + time_gap * v
             run = run_platoon(model, [make() for _ in range(FOLLOWERS)], leader(), SET_SPEED, DURATION, desired,
                               COMFORT)
             amplitudes = oscillation_amplitudes(run, PERIOD, SETTLE)

@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from speedmpc.mpc.controllers.lpf.laws import SumoCC
+from speedmpc.mpc.controllers.lpf.laws import SUMO_ACC_SPACING, SumoCC
 from speedmpc.mpc.errors import SumoNotAvailableError
 
 INSTALL_HINT = "pip install -e '.[sumo]'"
@@ -347,7 +347,7 @@ def run_sumo_acc_platoon(settings: SumoCC, headway: float, leader_speed: Callabl
     libsumo = import_libsumo()
     dt = settings.dt
     n = int(math.ceil(duration / dt - 1e-9))
-    spacing = min_gap + 2.0 + headway * speed0 + length
+    spacing = min_gap + SUMO_ACC_SPACING + headway * speed0 + length
     ids = ["leader"] + [f"f{i}" for i in range(1, followers + 1)]
     with tempfile.TemporaryDirectory(prefix="speedmpc_sumo_") as tmp:
         routes = Path(tmp) / "platoon.rou.xml"

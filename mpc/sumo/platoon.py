@@ -22,7 +22,7 @@ from speedmpc.mpc.simulation.closed_loop import PLANT_DT, ClosedLoop
 from speedmpc.mpc.simulation.platoon import VEHICLE_LENGTH, PlatoonRun
 from speedmpc.mpc.sumo.native import EGO_EDGE, bundled_network, import_libsumo
 from speedmpc.scenarios.case import ComfortLimits, DrivingCase
-from speedmpc.scenarios.lead import LeadMeasurement, LeadTraffic, LeadTruth, LeadVehicle
+from speedmpc.scenarios.lead import LeadMeasurement, LeadTruth, LeadVehicle
 
 STEP = 0.1
 """SUMO's step length [s]."""
@@ -88,13 +88,10 @@ def run_platoon_in_sumo(model: VehicleModel, controllers: list[Controller], lead
             for vid, controller in zip(ids[1:], controllers):
                 sumo.vehicle.setSpeedMode(vid, 0)
                 sumo.vehicle.setLaneChangeMode(vid, 0)
-                # the plant's position is the SUMO front's on the lane; the lead table only marks a case with a lead
+                # the plant's position is the SUMO front's on the lane
                 case = DrivingCase(duration, Profile.constant(set_speed), speed0=leader.speed0, comfort=comfort,
-                                   position0=float(sumo.vehicle.getLanePosition(vid)),
-                                   lead=LeadTraffic((LeadVehicle(0.0, gap, leader.speed0),)))
-                loop = ClosedLoop(model, controller, case)
-                loop.lead = SumoRadar(sumo, vid, ts)
-                loops.append(loop)
+                                   position0=float(sumo.vehicle.getLanePosition(vid)))
+                loops.append(ClosedLoop(model, controller, case, radar=SumoRadar(sumo, vid, ts)))
             sumo.vehicle.setSpeedMode("leader", 0)
             steps = round(duration / STEP)
             leader_speed = []

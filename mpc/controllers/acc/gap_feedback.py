@@ -30,6 +30,10 @@ from speedmpc.mpc.controllers.pi.controller import HOLD_DECEL, HOLD_SPEED, Force
 from speedmpc.mpc.simulation.following import envelope
 from speedmpc.scenarios.case import ComfortLimits
 
+TIME_GAP = 1.5
+"""Default time gap T of the desired gap ``s0 + T v`` [s] (this ACC's and the lead-following MPC's)."""
+STANDSTILL_GAP = 5.0
+"""Default standstill gap s0 of the desired gap [m] (this ACC's and the lead-following MPC's)."""
 JERK_MARGIN = 0.8
 """Share of the envelope's jerk the request changes by per second at most."""
 
@@ -40,9 +44,9 @@ class GapFeedbackSettings:
 
     sample_time: float = 0.2
     """Ts [s]."""
-    time_gap: float = 1.5
+    time_gap: float = TIME_GAP
     """T [s]."""
-    standstill_gap: float = 5.0
+    standstill_gap: float = STANDSTILL_GAP
     """s0 [m]."""
     k_gap: float = 0.2
     """Gain on the gap error [1/s²]."""

@@ -88,7 +88,7 @@ def run_sumo_acc(model: VehicleModel, case: DrivingCase, settings: SumoCC, acc: 
             break
         desired = case.reference(float(t[k]), float(s[k]))
         gap, speed = (np.inf, 0.0) if seen is None else (seen.gap - acc.min_gap, seen.speed)
-        v[k + 1], a_prev = sumo_acc_step(settings, v[k], a_prev, desired, lane_max, gap, speed, acc.headway, acc.lam)
+        v[k + 1], a_prev = sumo_acc_step(settings, acc, v[k], a_prev, desired, lane_max, gap, speed)
         a[k] = a_prev
         s[k + 1] = s[k] + v[k + 1] * dt
         lane_max = desired

@@ -290,7 +290,13 @@ def sumo_cc_step(settings: SumoCC, v: float, a_prev: float, desired: float, lane
     # Step 2: requested speed v + dt·u_cc (the CC's _v floors it at 0, planMoveInternal
     # at NUMERICAL_EPS), capped by v + accel·dt (the CC's maxNextSpeed) and, with speed checks
     # (SUMO's default speed mode), by max(laneMaxV, max(0, v - decel·dt)).
-    v_req = min(max(SUMO_NUMERICAL_EPS, max(0.0, v + dt * u_cc)), v + s.accel * dt)
+    return _engine_step(s, v, a_prev, max(SUMO_NUMERICAL_EPS, max(0.0, v + dt * u_cc)), lane_max)
+
+
+def _engine_step(s: SumoCC, v: float, a_prev: float, requested: float, lane_max: float) -> tuple[float, float]:
+    """Steps 2-5 of docs/lpf_sumo.md from the law's requested speed: caps, clip, lag engine, floor."""
+    dt = s.dt
+    v_req = min(requested, v + s.accel * dt)
     if s.speed_checks:
         v_req = min(v_req, max(lane_max, max(0.0, v - s.decel * dt)))
     # Step 3: controller acceleration u = (v_req - v)/dt, clipped to [uMin, uMax].
@@ -327,8 +333,8 @@ SUMO_ACC_SPACING = 2.0
 """Net standstill gap [m] of SUMO's ACC law (hard-coded in ``MSCFModel_CC::_acc``)."""
 
 
-def sumo_acc_step(settings: SumoCC, v: float, a_prev: float, desired: float, lane_max: float, gap: float,
-                  lead_speed: float, headway: float = 1.5, lam: float = 0.1) -> tuple[float, float]:
+def sumo_acc_step(settings: SumoCC, acc: SumoACC, v: float, a_prev: float, desired: float, lane_max: float,
+                  gap: float, lead_speed: float) -> tuple[float, float]:
     """One step of SUMO's CC model with its ACC active (``ccac = 1``), as SUMO 1.28 runs it.
 
     The controller's acceleration is the lower of the cruise law ``u_cc`` (as in
@@ -336,7 +342,7 @@ def sumo_acc_step(settings: SumoCC, v: float, a_prev: float, desired: float, lan
 
         u_acc = -(v - v_lead + λ (h v + 2 - gap)) / h
 
-    (headway ``h``, ``λ`` the vType's ``lambda``), the cruise law alone beyond
+    (``h = acc.headway``, ``λ = acc.lam``), the cruise law alone beyond
     :data:`SUMO_ACC_RANGE`; it requests ``max(0, v + u dt)``. The rest is :func:`sumo_cc_step`'s:
     the cap ``v + accel dt``, with speed checks the lane cap, the clip to ``[uMin, uMax]``, the
     first-order-lag engine and the floor at 0. Unlike the cruise law alone, the request is not
@@ -346,32 +352,25 @@ def sumo_acc_step(settings: SumoCC, v: float, a_prev: float, desired: float, lan
     Parameters
     ----------
     settings : SumoCC
+    acc : SumoACC
+        Headway and ``lambda`` (the caller subtracts ``acc.min_gap`` for ``gap``).
     v, a_prev, desired, lane_max : float
         As in :func:`sumo_cc_step`.
     gap : float
         SUMO's gap to the leader [m]: its back less the ego's front less the ego's ``minGap``.
     lead_speed : float
         The leader's speed at the start of the step [m/s].
-    headway, lam : float
-        ``ccAccHeadwayTime`` [s] (TraCI ``ccaht``, default 1.5) and ``lambda`` [1/s] (default 0.1).
 
     Returns
     -------
     v_next, a : float
         As in :func:`sumo_cc_step`.
     """
-    s = settings
-    dt = s.dt
+    s, h = settings, acc.headway
     u_cc = min(s.cc_accel, max(-s.cc_decel, -s.kp * (v - desired)))
-    u_acc = -(v - lead_speed + lam * (-gap + headway * v + SUMO_ACC_SPACING)) / headway
+    u_acc = -(v - lead_speed + acc.lam * (-gap + h * v + SUMO_ACC_SPACING)) / h
     u_law = u_cc if (gap > SUMO_ACC_RANGE or u_cc < u_acc) else u_acc
-    v_req = min(max(0.0, v + dt * u_law), v + s.accel * dt)
-    if s.speed_checks:
-        v_req = min(v_req, max(lane_max, max(0.0, v - s.decel * dt)))
-    u = _clamp((v_req - v) / dt, s.u_min, s.u_max)
-    a = _clamp(s.alpha * u + (1.0 - s.alpha) * a_prev, -s.decel, s.accel)
-    v_next = max(0.0, v + a * dt)
-    return v_next, (v_next - v) / dt
+    return _engine_step(s, v, a_prev, max(0.0, v + s.dt * u_law), lane_max)
 
 
 def thesis_lpf_step(settings: ThesisLPF, v: float, a_prev: float, desired: float) -> tuple[float, float]:

@@ -38,7 +38,7 @@ from speedmpc.models.checks import (
     require_positive,
 )
 from speedmpc.models.dynamics import VehicleModel
-from speedmpc.mpc.controllers.acc.gap_feedback import GapFeedbackACC, GapFeedbackSettings
+from speedmpc.mpc.controllers.acc.gap_feedback import STANDSTILL_GAP, TIME_GAP, GapFeedbackACC, GapFeedbackSettings
 from speedmpc.mpc.controllers.base import OK, Command, Controller, Fallback, Observation, split_effort
 from speedmpc.mpc.controllers.nmpc.compiled_step import CompiledStep, StepOutput
 from speedmpc.mpc.controllers.nmpc.interface import APPLIED_STATUSES
@@ -111,9 +111,9 @@ class MPCSettings:
     follow_lead: bool = False
     """Follow the radar's lead vehicle (adaptive cruise control): the desired and the safe gap as
     soft rows over the plan, the lead's speed predicted from its measured speed and acceleration."""
-    time_gap: float = 1.5
+    time_gap: float = TIME_GAP
     """Time gap T of the desired gap ``s0 + T v`` [s]."""
-    standstill_gap: float = 5.0
+    standstill_gap: float = STANDSTILL_GAP
     """Standstill gap s0 of the desired gap [m]."""
     safe_gap_fraction: float = 0.5
     """The safe gap's share of the desired gap [-]."""
