@@ -10,6 +10,11 @@ enum { N = SPEEDMPC_QP_N, M = SPEEDMPC_QP_M };
 
 static const double STEP_TO_BOUNDARY = 0.995;
 static const double INITIAL_GAP = 1.0;
+/* Steps below this length mean the iteration has stalled (rounding in an ill-conditioned Newton
+ * system); the iterate is then accepted if complementarity has converged and stationarity is within
+ * ACCEPTABLE times the tolerance, and the solve fails otherwise, before rounding turns it into NaN. */
+static const double STALL_STEP = 1e-8;
+static const double ACCEPTABLE = 100.0;
 
 double speedmpc_qp_clock(void) {
     struct timespec now;
@@ -286,6 +291,10 @@ int speedmpc_qp_solve(speedmpc_qp_workspace *ws, const speedmpc_qp_data *qp, int
         }
         direction(ws, qp, ws->dd, ws->ds, ws->dlam, ws->dnu, ws->dzl, ws->dzu);
         step_lengths(ws, ws->dd, ws->ds, ws->dlam, ws->dnu, ws->dzl, ws->dzu, ws->Ad, &primal, &dual);
+        if (primal < STALL_STEP && dual < STALL_STEP) {
+            if (residual <= ACCEPTABLE * tolerance * scale && mu <= tolerance * scale) break;
+            return SPEEDMPC_QP_ITERATION_CAP;
+        }
         primal = fmin(1.0, STEP_TO_BOUNDARY * primal);
         dual = fmin(1.0, STEP_TO_BOUNDARY * dual);
         /* t, tl and tu move with the step (recomputing them from d and s could round a tiny one below 0) */

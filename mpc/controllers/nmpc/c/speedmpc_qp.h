@@ -59,7 +59,9 @@ typedef struct {
 } speedmpc_qp_workspace;
 
 /* Solve; returns an enum speedmpc_qp_status. Stops at max_iter iterations, or, if
- * deadline > 0, when speedmpc_qp_clock() passes it (seconds, the clock's own epoch). */
+ * deadline > 0, when speedmpc_qp_clock() passes it (seconds, the clock's own epoch). An iteration
+ * whose steps collapse (a stall in rounding) ends it: SOLVED if complementarity has converged and
+ * stationarity is within 100 times the tolerance, ITERATION_CAP otherwise; never a NaN iterate. */
 int speedmpc_qp_solve(speedmpc_qp_workspace *ws, const speedmpc_qp_data *qp, int max_iter, double tolerance,
                       double deadline);
 
