@@ -16,7 +16,7 @@ from speedmpc.models.trim import cruise_point
 from speedmpc.mpc.cli import main
 from speedmpc.mpc.codegen.binding import build_export, replay_in_c
 from speedmpc.mpc.codegen.export import export_c
-from speedmpc.mpc.controllers.base import Observation
+from speedmpc.mpc.controllers.base import OK, Observation
 from speedmpc.mpc.controllers.nmpc.controller import MPCController
 from speedmpc.mpc.controllers.registry import build_controller, mpc_settings
 from speedmpc.mpc.simulation.closed_loop import run_closed_loop
@@ -140,6 +140,44 @@ def test_every_maneuver_without_collision_or_fallback(name):
     metrics = run_following_metrics(result.series)
     assert metrics["collisions"] == 0 and metrics["min_gap_m"] > 2.0, metrics
     assert result.metrics["fallbacks"] == 0 and result.metrics["deadline_misses"] == 0
+    # the SQP converges at most samples (at rest behind a stopped lead it ran to its cap at 162 of 226)
+    capped = np.count_nonzero(result.series["solver_status"] != OK)
+    assert capped <= 0.1 * len(result.series["t"]), capped
+
+
+def test_at_rest_behind_a_stopped_lead_the_step_converges():
+    scenario = _maneuver("acc_lead_brake_5")
+    model = build_vehicle(scenario.vehicle)
+    settings, fallback = mpc_settings(scenario, model)
+    controller = MPCController(model, settings, fallback)
+    preview = scenario.case.preview(30.0, 300.0, 0.0, 0.2, settings.horizon)
+    statuses = []
+    for k in range(10):  # held at rest 2.2 m behind the stopped lead, inside the standstill gap
+        observation = Observation(30.0 + 0.2 * k, np.array([300.0, 0.0, 0.0]), 1, (0.0, 0.2), preview, 0.0,
+                                  LeadMeasurement(2.2, 0.0, 0.0))
+        command = controller.step(observation)
+        statuses.append(command.status)
+        assert command.throttle == 0.0 and command.brake > 0.0
+    assert statuses[1:] == [OK] * 9, statuses  # warm-started from the step before
+
+
+def test_brake_rows_against_their_definition():
+    scenario = _maneuver("acc_grade_down")
+    model = build_vehicle(scenario.vehicle)
+    settings, fallback = mpc_settings(scenario, model)
+    problem = MPCController(model, settings, fallback).problem
+    n = settings.horizon
+    rng = np.random.default_rng(3)
+    efforts = rng.uniform(-1.0, 1.0, n)
+    p = np.zeros(problem.layout.size)
+    layout = problem.layout
+    p[layout.slice("grade")] = rng.uniform(-0.1, 0.1, n)
+    p[layout.slice("x0")] = [15.0, 0.2]
+    rows = np.array(problem.rows(efforts, p)).ravel()
+    brake = np.array([kind == "brake_decel" for kind in problem.row_kinds])
+    pedal = model.params.brakes.max_force / model.params.body.mass
+    expected = -pedal * efforts + 9.81 * p[layout.slice("grade")] - settings.comfort.decel
+    np.testing.assert_allclose(rows[brake], expected, rtol=1e-12, atol=1e-12)
 
 
 def test_acc_cli_rejects_an_unknown_maneuver_in_one_line(capsys, tmp_path):

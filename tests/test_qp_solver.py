@@ -1,11 +1,14 @@
 """The step's interior-point QP solver (speedmpc_qp.c) on its own, against IPOPT on the same QP.
 
-``data/stalling_qp.txt`` is a QP the ACC MPC met while braking hard behind a lead: its Newton
-systems are so ill-conditioned (slack weights up to 1e5) that complementarity converged while
-stationarity stalled near 2e-3, the step lengths collapsed to 1e-280 and the next iteration was NaN.
-The solver must stop there: with the iterate if it is acceptable, with a failure status otherwise,
-never with a non-finite result. File format: ``N M``, then H (N x N, row-major), g, A (M x N), the
-rows' first columns, lengths and mirror flags, c, rho1, rho2, lb and ub, whitespace-separated.
+``data/stalling_qp_*.txt`` are QPs the ACC MPC met while braking hard behind a lead. Their Newton
+systems are so ill-conditioned (slack weights up to 1e5) that rounding puts a floor under
+stationarity: once complementarity had converged, stationarity stalled near 1e-4 .. 2e-3 and then
+grew, until the step lengths collapsed (to 1e-280) and the next iterate was NaN (the first QP), or
+stationarity reached 1e23 and the solve failed (the second). The solver must end with the best
+acceptable iterate it met (complementarity converged, stationarity within 100 times the
+tolerance), with a failure status if it met none, and never with a non-finite result.
+File format: ``N M``, then H (N x N, row-major), g, A (M x N), the rows' first columns, lengths
+and mirror flags, c, rho1, rho2, lb and ub, whitespace-separated.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-FIXTURE = Path(__file__).parent / "data" / "stalling_qp.txt"
+FIXTURES = sorted((Path(__file__).parent / "data").glob("stalling_qp_*.txt"))
 SOLVED, ITERATION_CAP = 0, 1
 HARNESS = r"""
 #include <stdio.h>
@@ -47,8 +50,8 @@ int main(int argc, char **argv) {
 """
 
 
-def _read_fixture() -> dict[str, np.ndarray]:
-    tokens = FIXTURE.read_text().split()
+def _read_fixture(fixture: Path) -> dict[str, np.ndarray]:
+    tokens = fixture.read_text().split()
     n, m = int(tokens[0]), int(tokens[1])
     sizes = (("H", n * n, float), ("g", n, float), ("A", m * n, float), ("first", m, int), ("length", m, int),
              ("mirror", m, int), ("c", m, float), ("rho1", m, float), ("rho2", m, float), ("lb", n, float),
@@ -71,12 +74,12 @@ def _read_fixture() -> dict[str, np.ndarray]:
     return data
 
 
-@pytest.fixture(scope="module")
-def harness(tmp_path_factory) -> Path:
-    """The QP solver compiled alone with a driver that reads the fixture."""
+@pytest.fixture(scope="module", params=FIXTURES, ids=lambda path: path.stem)
+def qp(request, tmp_path_factory) -> tuple[Path, Path]:
+    """A recorded QP and the QP solver compiled alone (for its sizes) with a driver that reads it."""
     if shutil.which("gcc") is None:
         pytest.skip("gcc is needed to build the QP solver")
-    n, m = (int(token) for token in FIXTURE.read_text().split()[:2])
+    n, m = (int(token) for token in request.param.read_text().split()[:2])
     folder = tmp_path_factory.mktemp("qp")
     sources = resources.files("speedmpc.mpc.controllers.nmpc") / "c"
     for name in ("speedmpc_qp.c", "speedmpc_qp.h"):
@@ -86,11 +89,12 @@ def harness(tmp_path_factory) -> Path:
     program = folder / "harness"
     subprocess.run(["gcc", "-O2", "-fno-math-errno", "-o", str(program), "harness.c", "speedmpc_qp.c", "-lm"],
                    cwd=folder, check=True, capture_output=True)
-    return program
+    return request.param, program
 
 
-def _solve(program: Path, max_iter: int, tolerance: float) -> tuple[int, int, float, np.ndarray]:
-    done = subprocess.run([str(program), str(FIXTURE), str(max_iter), repr(tolerance)], capture_output=True, text=True,
+def _solve(qp, max_iter: int, tolerance: float) -> tuple[int, int, float, np.ndarray]:
+    fixture, program = qp
+    done = subprocess.run([str(program), str(fixture), str(max_iter), repr(tolerance)], capture_output=True, text=True,
                           check=True)
     values = done.stdout.split()
     return int(values[0]), int(values[1]), float(values[2]), np.array([float(v) for v in values[3:]])
@@ -107,22 +111,23 @@ def _ipopt_solution(data) -> tuple[float, np.ndarray]:
                        {"ipopt.tol": 1e-12, "ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False})
     result = solver(x0=0.0, lbx=np.concatenate([data["lb"], np.zeros(m)]),
                     ubx=np.concatenate([data["ub"], np.full(m, np.inf)]), lbg=-np.inf, ubg=0.0)
-    assert solver.stats()["success"]
+    # the second QP is ill-conditioned for IPOPT too: it ends at its acceptable level there
+    assert solver.stats()["return_status"] in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
     return float(result["f"]), np.array(result["x"]).ravel()[:n]
 
 
-def test_a_stalling_qp_ends_at_the_peer_solvers_solution(harness):
-    data = _read_fixture()
-    status, iterations, objective, d = _solve(harness, 50, 1e-8)
+def test_a_stalling_qp_ends_at_the_peer_solvers_solution(qp):
+    data = _read_fixture(qp[0])
+    status, iterations, objective, d = _solve(qp, 50, 1e-8)
     reference_objective, reference = _ipopt_solution(data)
     assert status == SOLVED and iterations < 50
     assert np.all(np.isfinite(d)) and np.all(d >= data["lb"]) and np.all(d <= data["ub"])
-    np.testing.assert_allclose(d, reference, atol=1e-6)
+    np.testing.assert_allclose(d, reference, atol=1e-4)  # stationarity within 100x the tolerance
     assert objective == pytest.approx(reference_objective, rel=1e-6)
 
 
-def test_a_stall_short_of_an_acceptable_iterate_is_a_failure_not_nan(harness):
-    # at a tolerance 1e4 times tighter the stalled iterate is not acceptable: a failure status, finite numbers
-    status, _, _, d = _solve(harness, 50, 1e-12)
+def test_a_stall_short_of_an_acceptable_iterate_is_a_failure_not_nan(qp):
+    # at a tolerance 1e4 times tighter no iterate is acceptable: a failure status and finite numbers
+    status, _, _, d = _solve(qp, 50, 1e-12)
     assert status in (SOLVED, ITERATION_CAP)
     assert np.all(np.isfinite(d))

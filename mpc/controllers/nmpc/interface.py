@@ -27,7 +27,7 @@ STATUSES = (
     Code("Deadline_Reached", "the time budget ran out; the last accepted iterate is applied if there is one"),
     Code("invalid_input", "a non-finite or out-of-range input; nothing was solved"),
     Code("Non_Finite_Iterate", "the rollout or the QP became NaN or infinite"),
-    Code("QP_Failed", "the QP solver did not converge within its iteration cap (or stalled short of it)"),
+    Code("QP_Failed", "the QP solver stopped at its iteration cap (or stalled) with no acceptable iterate"),
     Code("not_initialised", "speedmpc_init (or speedmpc_prepare before speedmpc_feedback) was not called"),
 )
 """The C step's statuses, in the order of their codes."""

@@ -26,9 +26,11 @@ that the C step applies to the rollout and its sensitivities:
 * following a lead vehicle (:class:`GapRows`, optional): the gap over the plan is linear in
   ``y``, ``gap_k = gap_0 + Ts Σ_{j<k} ((v_lead,j + v_lead,j+1) - (v_j + v_{j+1})) / 2`` with the
   measured gap and the predicted lead speeds in ``p``; the desired gap
-  ``s0 + T v_k - gap_k - δ_k ≤ 0`` (``δ_k`` a measured shortfall allowed to close linearly over
-  the recovery time) with its own weights, and the safe gap ``f (s0 + T v_k - δ_k) - gap_k ≤ 0``
-  with weights that outweigh the comfort rows; and the jerk of the first interval against the
+  ``s0 + T v_k - gap_k - δ_k - ε ≤ 0`` (``δ_k`` a measured shortfall allowed to close linearly over
+  the recovery time, ``ε`` :data:`GAP_TOLERANCE`) with its own weights, and the safe gap
+  ``f (s0 + T v_k - δ_k) - gap_k ≤ 0`` with weights that outweigh the comfort rows; the brake
+  pedal's deceleration ``-e_k F_brake / m + g θ_k ≤ d_max`` with the comfort weights (the interval's
+  mean deceleration hides a stop inside it); and the jerk of the first interval against the
   acceleration the effort applied last would give (a parameter, so that braking starts smoothly).
 
 The slacks are exactly ``max(c_i, 0)`` at a solution, so the problem is the unconstrained-in-
@@ -47,6 +49,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from speedmpc.models.constants import GRAVITY
 from speedmpc.models.dynamics import VehicleModel
 
 
@@ -89,6 +92,12 @@ JERK_FROM = 1
 accelerations follow mostly from the measured state (the engine load lags the throttle), so a
 jerk row between them would weigh a prediction error of a few cm/s (amplified by 1/Ts²) that no
 effort can remove."""
+GAP_TOLERANCE = 0.05
+"""Shortfall [m] of the desired gap that its row tolerates. At a standstill the prediction creeps by
+millimetres over the plan (brake force and rolling resistance fade in with the speed, and the
+rounded pedal split keeps a little throttle); without the tolerance the row weighed that creep at its
+full weight and the SQP ran to its iteration cap at 162 of 226 samples at rest behind a stopped lead
+(acc_lead_brake_5)."""
 NO_LIMIT = 1e3
 """Speed limit [m/s] that stands for none in ``p``."""
 NO_LEAD_GAP = 1e4
@@ -231,8 +240,14 @@ class SpeedTrackingProblem:
                 gap_k = gap_k + ts * ((lead[k] + lead[k + 1]) - (V[k] + V[k + 1])) / 2
                 desired = gap.standstill_gap + gap.time_gap * V[k + 1]
                 allowance = block["gap_allowance"][k + 1]
-                soft(desired - gap_k - allowance, "gap", gap.w_gap_l1, gap.w_gap)
+                soft(desired - gap_k - allowance - GAP_TOLERANCE, "gap", gap.w_gap_l1, gap.w_gap)
                 soft(gap.safe_fraction * (desired - allowance) - gap_k, "safe_gap", gap.w_safe_l1, gap.w_safe)
+            # the deceleration the brake pedal asks for (a stop inside an interval hides it from the
+            # interval's mean): full brake force on the empty vehicle, plus the grade (small angle)
+            pedal = model.params.brakes.max_force / model.params.body.mass
+            for k in range(n):
+                soft(-pedal * E[k] + GRAVITY * block["grade"][k] - decel, "brake_decel", weights.w_slack_l1,
+                     weights.w_slack)
             # following, the brakes' instant response must not jerk: the first interval against the
             # acceleration the effort applied last would give
             jerk_0 = (rate[0] - block["accel_hold"][0]) / ts

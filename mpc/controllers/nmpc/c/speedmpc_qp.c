@@ -10,9 +10,10 @@ enum { N = SPEEDMPC_QP_N, M = SPEEDMPC_QP_M };
 
 static const double STEP_TO_BOUNDARY = 0.995;
 static const double INITIAL_GAP = 1.0;
-/* Steps below this length mean the iteration has stalled (rounding in an ill-conditioned Newton
- * system); the iterate is then accepted if complementarity has converged and stationarity is within
- * ACCEPTABLE times the tolerance, and the solve fails otherwise, before rounding turns it into NaN. */
+/* In an ill-conditioned Newton system rounding can floor stationarity above the tolerance, and the
+ * iterates then drift until their steps collapse (below STALL_STEP) or turn NaN. The solve keeps the
+ * best acceptable iterate it met (complementarity converged, stationarity within ACCEPTABLE times the
+ * tolerance) and ends with it where it would otherwise fail (stall, NaN, iteration cap). */
 static const double STALL_STEP = 1e-8;
 static const double ACCEPTABLE = 100.0;
 
@@ -236,6 +237,44 @@ static double model_objective(speedmpc_qp_workspace *ws, const speedmpc_qp_data 
     return value;
 }
 
+static void save_best(speedmpc_qp_workspace *ws) {
+    memcpy(ws->best_d, ws->d, sizeof ws->d);
+    memcpy(ws->best_s, ws->s, sizeof ws->s);
+    memcpy(ws->best_lam, ws->lam, sizeof ws->lam);
+    memcpy(ws->best_nu, ws->nu, sizeof ws->nu);
+    memcpy(ws->best_zl, ws->zl, sizeof ws->zl);
+    memcpy(ws->best_zu, ws->zu, sizeof ws->zu);
+    memcpy(ws->best_t, ws->t, sizeof ws->t);
+    memcpy(ws->best_tl, ws->tl, sizeof ws->tl);
+    memcpy(ws->best_tu, ws->tu, sizeof ws->tu);
+}
+
+static void restore_best(speedmpc_qp_workspace *ws) {
+    memcpy(ws->d, ws->best_d, sizeof ws->d);
+    memcpy(ws->s, ws->best_s, sizeof ws->s);
+    memcpy(ws->lam, ws->best_lam, sizeof ws->lam);
+    memcpy(ws->nu, ws->best_nu, sizeof ws->nu);
+    memcpy(ws->zl, ws->best_zl, sizeof ws->zl);
+    memcpy(ws->zu, ws->best_zu, sizeof ws->zu);
+    memcpy(ws->t, ws->best_t, sizeof ws->t);
+    memcpy(ws->tl, ws->best_tl, sizeof ws->tl);
+    memcpy(ws->tu, ws->best_tu, sizeof ws->tu);
+}
+
+/* The model's objective and the factorization (for speedmpc_qp_sensitivity) at the solution. */
+static int finish(speedmpc_qp_workspace *ws, const speedmpc_qp_data *qp) {
+    ws->objective = model_objective(ws, qp);
+    if (factor(ws, qp)) return SPEEDMPC_QP_NOT_POSITIVE_DEFINITE;
+    return SPEEDMPC_QP_SOLVED;
+}
+
+/* A solve about to fail with status ends with the best acceptable iterate instead, if it met one. */
+static int fail(speedmpc_qp_workspace *ws, const speedmpc_qp_data *qp, int has_best, int status) {
+    if (!has_best) return status;
+    restore_best(ws);
+    return finish(ws, qp);
+}
+
 int speedmpc_qp_solve(speedmpc_qp_workspace *ws, const speedmpc_qp_data *qp, int max_iter, double tolerance,
                       double deadline) {
     initialise(ws, qp);
@@ -244,12 +283,19 @@ int speedmpc_qp_solve(speedmpc_qp_workspace *ws, const speedmpc_qp_data *qp, int
     double scale = 1.0;
     for (int j = 0; j < N; ++j) scale = fmax(scale, fabs(qp->g[j]));
     for (int i = 0; i < M; ++i) scale = fmax(scale, qp->rho1[i]);
+    int has_best = 0;
+    double best = INFINITY;
     for (;;) {
         const double residual = stationarity(ws, qp);
         const double mu = complementarity(ws);
-        if (!(isfinite(residual) && isfinite(mu))) return SPEEDMPC_QP_NOT_FINITE;
+        if (!(isfinite(residual) && isfinite(mu))) return fail(ws, qp, has_best, SPEEDMPC_QP_NOT_FINITE);
         if (residual <= tolerance * scale && mu <= tolerance * scale) break;
-        if (ws->iterations == max_iter) return SPEEDMPC_QP_ITERATION_CAP;
+        if (mu <= tolerance * scale && residual <= ACCEPTABLE * tolerance * scale && residual < best) {
+            save_best(ws);
+            has_best = 1;
+            best = residual;
+        }
+        if (ws->iterations == max_iter) return fail(ws, qp, has_best, SPEEDMPC_QP_ITERATION_CAP);
         if (deadline > 0.0 && speedmpc_qp_clock() > deadline) return SPEEDMPC_QP_DEADLINE;
         ws->iterations += 1;
         if (factor(ws, qp)) return SPEEDMPC_QP_NOT_POSITIVE_DEFINITE;
@@ -291,10 +337,7 @@ int speedmpc_qp_solve(speedmpc_qp_workspace *ws, const speedmpc_qp_data *qp, int
         }
         direction(ws, qp, ws->dd, ws->ds, ws->dlam, ws->dnu, ws->dzl, ws->dzu);
         step_lengths(ws, ws->dd, ws->ds, ws->dlam, ws->dnu, ws->dzl, ws->dzu, ws->Ad, &primal, &dual);
-        if (primal < STALL_STEP && dual < STALL_STEP) {
-            if (residual <= ACCEPTABLE * tolerance * scale && mu <= tolerance * scale) break;
-            return SPEEDMPC_QP_ITERATION_CAP;
-        }
+        if (primal < STALL_STEP && dual < STALL_STEP) return fail(ws, qp, has_best, SPEEDMPC_QP_ITERATION_CAP);
         primal = fmin(1.0, STEP_TO_BOUNDARY * primal);
         dual = fmin(1.0, STEP_TO_BOUNDARY * dual);
         /* t, tl and tu move with the step (recomputing them from d and s could round a tiny one below 0) */
@@ -312,10 +355,7 @@ int speedmpc_qp_solve(speedmpc_qp_workspace *ws, const speedmpc_qp_data *qp, int
             ws->nu[i] += dual * ws->dnu[i];
         }
     }
-    ws->objective = model_objective(ws, qp);
-    /* the factorization at the solution, for speedmpc_qp_sensitivity */
-    if (factor(ws, qp)) return SPEEDMPC_QP_NOT_POSITIVE_DEFINITE;
-    return SPEEDMPC_QP_SOLVED;
+    return finish(ws, qp);
 }
 
 void speedmpc_qp_sensitivity(speedmpc_qp_workspace *ws, const speedmpc_qp_data *qp, const double *dg,

@@ -54,14 +54,19 @@ typedef struct {
     double dd_aff[SPEEDMPC_QP_N], ds_aff[SPEEDMPC_QP_M], dlam_aff[SPEEDMPC_QP_M], dnu_aff[SPEEDMPC_QP_M];
     double dzl_aff[SPEEDMPC_QP_N], dzu_aff[SPEEDMPC_QP_N];
     double rhs[SPEEDMPC_QP_N], Ad[SPEEDMPC_QP_M], scratch[SPEEDMPC_QP_M];
+    /* the best acceptable iterate met (see speedmpc_qp_solve) */
+    double best_d[SPEEDMPC_QP_N], best_s[SPEEDMPC_QP_M], best_lam[SPEEDMPC_QP_M], best_nu[SPEEDMPC_QP_M];
+    double best_zl[SPEEDMPC_QP_N], best_zu[SPEEDMPC_QP_N], best_t[SPEEDMPC_QP_M], best_tl[SPEEDMPC_QP_N];
+    double best_tu[SPEEDMPC_QP_N];
     int iterations;
     double objective; /* of the model at the solution, slacks included */
 } speedmpc_qp_workspace;
 
 /* Solve; returns an enum speedmpc_qp_status. Stops at max_iter iterations, or, if
- * deadline > 0, when speedmpc_qp_clock() passes it (seconds, the clock's own epoch). An iteration
- * whose steps collapse (a stall in rounding) ends it: SOLVED if complementarity has converged and
- * stationarity is within 100 times the tolerance, ITERATION_CAP otherwise; never a NaN iterate. */
+ * deadline > 0, when speedmpc_qp_clock() passes it (seconds, the clock's own epoch), or when its
+ * steps collapse (a stall in rounding). Where it would fail by the cap, a stall or a NaN, it ends
+ * SOLVED with the best acceptable iterate it met instead (complementarity converged, stationarity
+ * within 100 times the tolerance: the floor rounding leaves on an ill-conditioned QP), if any. */
 int speedmpc_qp_solve(speedmpc_qp_workspace *ws, const speedmpc_qp_data *qp, int max_iter, double tolerance,
                       double deadline);
 
