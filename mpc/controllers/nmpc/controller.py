@@ -52,6 +52,13 @@ REFERENCE_SHAPING = 0.9
 """Share of the comfort limits the shaped reference accelerates and brakes with."""
 LAUNCH_SPEED = 0.1
 """Measured speed [m/s] below which, with a higher reference ahead, a solve starts from a launch guess."""
+STANDSTILL_GAP_TOLERANCE = 0.05
+"""Shortfall [m] of the desired gap allowed on top of the measured one while the car is at rest
+(below :data:`LAUNCH_SPEED`). At rest the prediction creeps by millimetres over the plan (brake
+force and rolling resistance fade in with the speed, and the rounded pedal split keeps a little
+throttle); without the tolerance the gap rows weighed that creep at full weight and the SQP ran to
+its iteration cap at 162 of 226 samples at rest behind a stopped lead (acc_lead_brake_5). Only at
+rest: as a dead band while moving it kept a small oscillation alive along a platoon."""
 LAUNCH_EFFORT = 0.3
 """Effort of the launch guess. At rest the model's standstill clamp (no deceleration below zero
 speed) leaves the prediction without a gradient at zero effort on an uphill grade, so a guess
@@ -202,6 +209,7 @@ def step_settings(model: VehicleModel, settings: MPCSettings) -> dict[str, float
         "SHAPING_ACCEL": REFERENCE_SHAPING * c.accel,
         "SHAPING_DECEL": REFERENCE_SHAPING * c.decel,
         "LAUNCH_SPEED": LAUNCH_SPEED,
+        "STANDSTILL_GAP_TOLERANCE": STANDSTILL_GAP_TOLERANCE,
         "LAUNCH_EFFORT": LAUNCH_EFFORT,
         "HESSIAN_REGULARISATION": HESSIAN_REGULARISATION,
         "N_GEARS": model.params.n_gears,

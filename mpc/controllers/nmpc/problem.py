@@ -26,11 +26,11 @@ that the C step applies to the rollout and its sensitivities:
 * following a lead vehicle (:class:`GapRows`, optional): the gap over the plan is linear in
   ``y``, ``gap_k = gap_0 + Ts Σ_{j<k} ((v_lead,j + v_lead,j+1) - (v_j + v_{j+1})) / 2`` with the
   measured gap and the predicted lead speeds in ``p``; the desired gap
-  ``s0 + T v_k - gap_k - δ_k - ε ≤ 0`` (``δ_k`` a measured shortfall allowed to close linearly over
-  the recovery time, ``ε`` :data:`GAP_TOLERANCE`) with its own weights, and the safe gap
+  ``s0 + T v_k - gap_k - δ_k ≤ 0`` (``δ_k`` a measured shortfall allowed to close linearly over
+  the recovery time, plus a few centimetres at rest) with its own weights, and the safe gap
   ``f (s0 + T v_k - δ_k) - gap_k ≤ 0`` with weights that outweigh the comfort rows; the brake
-  pedal's deceleration ``-e_k F_brake / m + g θ_k ≤ d_max`` with the comfort weights (the interval's
-  mean deceleration hides a stop inside it); and the jerk of the first interval against the
+  pedal's deceleration ``-e_k F_brake / m + g θ_k ≤`` :data:`PEDAL_DECEL` with the comfort weights
+  (the interval's mean deceleration hides a stop inside it); and the jerk of the first interval against the
   acceleration the effort applied last would give (a parameter, so that braking starts smoothly).
 
 The slacks are exactly ``max(c_i, 0)`` at a solution, so the problem is the unconstrained-in-
@@ -79,7 +79,7 @@ PARAMETER_BLOCKS = (
     Block("schedule", 1, 0, "throttle at which the shift speeds of each interval are taken (the last applied) [-]"),
     Block("gap0", 0, 1, "measured gap to the lead vehicle [m] (NO_LEAD_GAP: none)"),
     Block("v_lead", 1, 1, "predicted lead speed at t + k Ts [m/s]"),
-    Block("gap_allowance", 1, 1, "shortfall of the desired gap allowed at t + k Ts [m]"),
+    Block("gap_allowance", 1, 1, "shortfall of the desired gap allowed at t + k Ts [m] (more at rest)"),
     Block("accel_hold", 0, 1, "acceleration over the next interval under the effort applied last [m/s²]"),
 )
 """The parameter vector ``p`` of one step, in order."""
@@ -92,12 +92,11 @@ JERK_FROM = 1
 accelerations follow mostly from the measured state (the engine load lags the throttle), so a
 jerk row between them would weigh a prediction error of a few cm/s (amplified by 1/Ts²) that no
 effort can remove."""
-GAP_TOLERANCE = 0.05
-"""Shortfall [m] of the desired gap that its row tolerates. At a standstill the prediction creeps by
-millimetres over the plan (brake force and rolling resistance fade in with the speed, and the
-rounded pedal split keeps a little throttle); without the tolerance the row weighed that creep at its
-full weight and the SQP ran to its iteration cap at 162 of 226 samples at rest behind a stopped lead
-(acc_lead_brake_5)."""
+PEDAL_DECEL = 4.0
+"""Deceleration [m/s²] the brake pedal may ask for while following: 0.8 of ISO 15622's limit below
+5 m/s (5.0 m/s²). The comfort rows bound each interval's mean deceleration, and a stop inside an
+interval hides the pedal's from it: without this row, behind a lead braking at 5 m/s² to a stop, the
+car decelerated at 5.5 m/s² in its last 0.2 s."""
 NO_LIMIT = 1e3
 """Speed limit [m/s] that stands for none in ``p``."""
 NO_LEAD_GAP = 1e4
@@ -240,13 +239,13 @@ class SpeedTrackingProblem:
                 gap_k = gap_k + ts * ((lead[k] + lead[k + 1]) - (V[k] + V[k + 1])) / 2
                 desired = gap.standstill_gap + gap.time_gap * V[k + 1]
                 allowance = block["gap_allowance"][k + 1]
-                soft(desired - gap_k - allowance - GAP_TOLERANCE, "gap", gap.w_gap_l1, gap.w_gap)
+                soft(desired - gap_k - allowance, "gap", gap.w_gap_l1, gap.w_gap)
                 soft(gap.safe_fraction * (desired - allowance) - gap_k, "safe_gap", gap.w_safe_l1, gap.w_safe)
             # the deceleration the brake pedal asks for (a stop inside an interval hides it from the
             # interval's mean): full brake force on the empty vehicle, plus the grade (small angle)
             pedal = model.params.brakes.max_force / model.params.body.mass
             for k in range(n):
-                soft(-pedal * E[k] + GRAVITY * block["grade"][k] - decel, "brake_decel", weights.w_slack_l1,
+                soft(-pedal * E[k] + GRAVITY * block["grade"][k] - PEDAL_DECEL, "brake_decel", weights.w_slack_l1,
                      weights.w_slack)
             # following, the brakes' instant response must not jerk: the first interval against the
             # acceleration the effort applied last would give

@@ -134,6 +134,8 @@ void speedmpc_parameters(const speedmpc_input *in, double *p) {
     p[SPEEDMPC_P_GAP0] = lead ? in->lead_gap : SPEEDMPC_NO_LEAD_GAP;
     const double desired = SPEEDMPC_STANDSTILL_GAP + SPEEDMPC_TIME_GAP * in->speed;
     const double shortfall = lead && desired > in->lead_gap ? desired - in->lead_gap : 0.0;
+    /* at rest the prediction creeps by millimetres: a few centimetres more are allowed */
+    const double at_rest = lead && in->speed < SPEEDMPC_LAUNCH_SPEED ? SPEEDMPC_STANDSTILL_GAP_TOLERANCE : 0.0;
     double accel = lead ? in->lead_accel : 0.0;
     const double decay = exp(-SPEEDMPC_SAMPLE_TIME / SPEEDMPC_LEAD_ACCEL_DECAY);
     v_lead[0] = lead ? in->lead_speed : in->speed;
@@ -149,7 +151,7 @@ void speedmpc_parameters(const speedmpc_input *in, double *p) {
         if (k > 0) travelled += 0.5 * SPEEDMPC_SAMPLE_TIME * (v_lead[k - 1] + v_lead[k]);
         const double left = 1.0 - k * SPEEDMPC_SAMPLE_TIME / SPEEDMPC_GAP_RECOVERY_TIME;
         const double linear = left > 0.0 ? shortfall * left : 0.0, by_lead = shortfall - travelled;
-        allowance[k] = linear > by_lead ? linear : by_lead > 0.0 ? by_lead : 0.0;
+        allowance[k] = (linear > by_lead ? linear : by_lead > 0.0 ? by_lead : 0.0) + at_rest;
         /* behind a lead the reference is at most its speed plus the gap's surplus closed over the recovery
          * time (minus a shortfall opened over it): the set speed an upper target, the gap rows a backstop */
         const double cap = v_lead[k] + (in->lead_gap - desired) / SPEEDMPC_GAP_RECOVERY_TIME;
