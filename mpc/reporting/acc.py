@@ -15,6 +15,7 @@ import json
 from pathlib import Path
 
 from matplotlib.figure import Figure
+from matplotlib.ticker import NullFormatter
 
 from speedmpc.models.constants import KMH
 from speedmpc.mpc.atomic import save_figure, write_text
@@ -87,6 +88,10 @@ def platoon_figure(rows: list[dict]) -> Figure:
     along.set_ylabel("speed oscillation at the leader's frequency [m/s]")
     gains.axhline(1.0, color="black", linewidth=0.6)
     gains.set_xscale("log")
+    periods = sorted({period for row in rows for period in row.get("gamma_periods_s", ())})
+    if periods:  # the measured periods as plain numbers, without log-scale minor labels
+        gains.set_xticks(periods, [f"{period:g}" for period in periods])
+        gains.xaxis.set_minor_formatter(NullFormatter())
     gains.set_xlabel("period of the leader's oscillation [s]")
     gains.set_ylabel("|Γ| measured on the plant")
     for axis in (along, gains):

@@ -58,7 +58,7 @@ DURATION = 130.0
 TIME_GAPS = (1.0, 1.5, 2.0)
 COMFORT = ComfortLimits(1.8, 3.3, 2.0)
 """The maneuvers' comfort limits, inside the ISO 15622 envelope."""
-GAMMA_PERIODS = (4.0, 6.0, 8.0, 12.0, 24.0, 48.0)
+GAMMA_PERIODS = (2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 12.0, 16.0, 24.0, 32.0, 48.0, 64.0)
 """Periods [s] at which :func:`~speedmpc.mpc.simulation.string_stability.measured_gamma` excites the follower."""
 GAMMA_OMEGAS = np.logspace(-2.0, 1.2, 400)
 """Frequencies [rad/s] of the python-control gains."""
