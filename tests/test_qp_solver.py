@@ -44,7 +44,7 @@ int main(int argc, char **argv) {
     qp.rho2 = rho2;
     const int status = speedmpc_qp_solve(&ws, &qp, atoi(argv[2]), atof(argv[3]), 0.0);
     printf("%d %d %.17g\n", status, ws.iterations, ws.objective);
-    for (int j = 0; j < n; ++j) printf("%.17g\n", ws.d[j]);
+    for (int j = 0; j < n; ++j) printf("%.17g\n", ws.iterate.d[j]);
     return 0;
 }
 """

@@ -220,9 +220,8 @@ def _acc(subparsers) -> None:
         description="Run every bundled ACC maneuver (see 'speedmpc list') with its controllers, and an 8-car "
         "platoon for its string stability (in speedmpc and, with the sumo extra, in SUMO), and write acc.json, "
         "acc.md, a figure per maneuver (gap, speeds, acceleration against the ISO 15622 envelope) and "
-        "platoon.png. The "
-        "output folder must be new, empty or an earlier output of 'speedmpc acc'. Exit status 1 if a run "
-        "failed, 2 for bad input.",
+        "platoon.png. The output folder must be new, empty or an earlier output of 'speedmpc acc'. Exit status 1 "
+        "if a run failed, 2 for bad input.",
     )
     acc.add_argument("--maneuvers", metavar="LIST", help="comma-separated subset (default: all bundled)")
     acc.add_argument("--no-platoon", action="store_true", help="skip the platoon's string stability")

@@ -33,8 +33,8 @@ EXCITATION = 1.0
 
 
 def _gain(system: control.TransferFunction, omegas) -> np.ndarray:
-    """``|G(e^{jω dt})|`` of a discrete-time transfer function at ``omegas`` [rad/s]."""
-    return np.abs(np.asarray([system(np.exp(1j * w * system.dt)) for w in np.asarray(omegas, dtype=float)]))
+    """``|G|`` at ``omegas`` [rad/s] (for a discrete-time system at ``e^{jω dt}``)."""
+    return control.frequency_response(system, np.asarray(omegas, dtype=float)).magnitude.ravel()
 
 
 def sumo_acc_gamma(settings: SumoCC, headway: float, omegas, lam: float = 0.1) -> np.ndarray:
@@ -61,7 +61,7 @@ def gap_feedback_gamma(settings: GapFeedbackSettings, lag: float, omegas) -> np.
     loop = delay / (lag * p + 1)  # from the requested to the achieved acceleration
     # a = loop (k_gap (gap - T v) + k_speed (v_pred - v)), gap = (v_pred - v) / p, v = a / p
     gamma = loop * (s.k_gap / p + s.k_speed) / (p + loop * (s.k_gap / p + s.k_gap * s.time_gap + s.k_speed))
-    return np.abs(np.asarray([gamma(1j * w) for w in np.asarray(omegas, dtype=float)]))
+    return _gain(gamma, omegas)
 
 
 def measured_gamma(model: VehicleModel, make_controller, periods, set_speed: float, speed: float,

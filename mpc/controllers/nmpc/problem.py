@@ -51,6 +51,7 @@ import numpy as np
 
 from speedmpc.models.constants import GRAVITY
 from speedmpc.models.dynamics import VehicleModel
+from speedmpc.mpc.simulation.following import DECEL_LIMITS
 
 
 @dataclass(frozen=True)
@@ -92,9 +93,9 @@ JERK_FROM = 1
 accelerations follow mostly from the measured state (the engine load lags the throttle), so a
 jerk row between them would weigh a prediction error of a few cm/s (amplified by 1/Ts²) that no
 effort can remove."""
-PEDAL_DECEL = 4.0
+PEDAL_DECEL = 0.8 * DECEL_LIMITS[0]
 """Deceleration [m/s²] the brake pedal may ask for while following: 0.8 of ISO 15622's limit below
-5 m/s (5.0 m/s²). The comfort rows bound each interval's mean deceleration, and a stop inside an
+5 m/s (5.0 m/s², so 4.0). The comfort rows bound each interval's mean deceleration, and a stop inside an
 interval hides the pedal's from it: without this row, behind a lead braking at 5 m/s² to a stop, the
 car decelerated at 5.5 m/s² in its last 0.2 s."""
 NO_LIMIT = 1e3

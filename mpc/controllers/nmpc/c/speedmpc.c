@@ -341,7 +341,7 @@ static double step_norm(const double *d) {
 
 /* Backtracking on the merit along the QP step d from ws->e (its merit ws->merit); updates ws->e. */
 static int line_search(speedmpc_workspace *ws, speedmpc_output *out) {
-    const double *d = ws->qp_ws.d;
+    const double *d = ws->qp_ws.iterate.d;
     double r_squared = 0.0;
     for (int i = 0; i < SPEEDMPC_N_R; ++i) r_squared += ws->r[i] * ws->r[i];
     const double predicted = ws->merit - (r_squared + ws->qp_ws.objective);

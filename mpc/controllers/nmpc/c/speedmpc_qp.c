@@ -94,9 +94,9 @@ static void cholesky_solve(const double *L, double *x) {
 /* Factor the reduced Newton matrix H + A' diag(w_reduced) A + diag(zl/tl + zu/tu) at the iterate. */
 static int factor(speedmpc_qp_workspace *ws, const speedmpc_qp_data *qp) {
     for (int i = 0; i < M; ++i) {
-        ws->w[i] = ws->lam[i] / ws->t[i];
-        ws->D[i] = 2.0 * qp->rho2[i] + ws->w[i] + ws->nu[i] / ws->s[i];
-        ws->w_reduced[i] = ws->w[i] * (2.0 * qp->rho2[i] + ws->nu[i] / ws->s[i]) / ws->D[i];
+        ws->w[i] = ws->iterate.lam[i] / ws->iterate.t[i];
+        ws->D[i] = 2.0 * qp->rho2[i] + ws->w[i] + ws->iterate.nu[i] / ws->iterate.s[i];
+        ws->w_reduced[i] = ws->w[i] * (2.0 * qp->rho2[i] + ws->iterate.nu[i] / ws->iterate.s[i]) / ws->D[i];
     }
     for (int a = 0; a < N; ++a)
         for (int b = 0; b <= a; ++b) ws->L[(long)a * N + b] = qp->H[(long)a * N + b];
@@ -112,7 +112,8 @@ static int factor(speedmpc_qp_workspace *ws, const speedmpc_qp_data *qp) {
             for (int b = first; b <= a; ++b) target[b] += scaled * row[b];
         }
     }
-    for (int j = 0; j < N; ++j) ws->L[(long)j * N + j] += ws->zl[j] / ws->tl[j] + ws->zu[j] / ws->tu[j];
+    for (int j = 0; j < N; ++j)
+        ws->L[(long)j * N + j] += ws->iterate.zl[j] / ws->iterate.tl[j] + ws->iterate.zu[j] / ws->iterate.tu[j];
     return cholesky(ws->L);
 }
 
@@ -120,23 +121,24 @@ static int factor(speedmpc_qp_workspace *ws, const speedmpc_qp_data *qp) {
 static void direction(speedmpc_qp_workspace *ws, const speedmpc_qp_data *qp, double *dd, double *ds, double *dlam,
                       double *dnu, double *dzl, double *dzu) {
     for (int i = 0; i < M; ++i) {
-        const double rho_rhs = -ws->r_s[i] - ws->r_lam[i] / ws->t[i] - ws->r_nu[i] / ws->s[i];
-        ws->scratch[i] = ws->r_lam[i] / ws->t[i] + ws->w[i] * rho_rhs / ws->D[i];
+        const double rho_rhs = -ws->r_s[i] - ws->r_lam[i] / ws->iterate.t[i] - ws->r_nu[i] / ws->iterate.s[i];
+        ws->scratch[i] = ws->r_lam[i] / ws->iterate.t[i] + ws->w[i] * rho_rhs / ws->D[i];
         ds[i] = rho_rhs; /* completed below */
     }
-    for (int j = 0; j < N; ++j) ws->rhs[j] = -ws->r_d[j] - ws->r_zl[j] / ws->tl[j] + ws->r_zu[j] / ws->tu[j];
+    for (int j = 0; j < N; ++j)
+        ws->rhs[j] = -ws->r_d[j] - ws->r_zl[j] / ws->iterate.tl[j] + ws->r_zu[j] / ws->iterate.tu[j];
     add_rows_transposed(qp, ws->scratch, ws->rhs);
     memcpy(dd, ws->rhs, sizeof(double) * N);
     cholesky_solve(ws->L, dd);
     rows_times(qp, dd, ws->Ad);
     for (int i = 0; i < M; ++i) {
         ds[i] = (ds[i] + ws->w[i] * ws->Ad[i]) / ws->D[i];
-        dlam[i] = (-ws->r_lam[i] - ws->lam[i] * (ds[i] - ws->Ad[i])) / ws->t[i];
-        dnu[i] = (-ws->r_nu[i] - ws->nu[i] * ds[i]) / ws->s[i];
+        dlam[i] = (-ws->r_lam[i] - ws->iterate.lam[i] * (ds[i] - ws->Ad[i])) / ws->iterate.t[i];
+        dnu[i] = (-ws->r_nu[i] - ws->iterate.nu[i] * ds[i]) / ws->iterate.s[i];
     }
     for (int j = 0; j < N; ++j) {
-        dzl[j] = (-ws->r_zl[j] - ws->zl[j] * dd[j]) / ws->tl[j];
-        dzu[j] = (-ws->r_zu[j] + ws->zu[j] * dd[j]) / ws->tu[j];
+        dzl[j] = (-ws->r_zl[j] - ws->iterate.zl[j] * dd[j]) / ws->iterate.tl[j];
+        dzu[j] = (-ws->r_zu[j] + ws->iterate.zu[j] * dd[j]) / ws->iterate.tu[j];
     }
 }
 
@@ -153,25 +155,25 @@ static void step_lengths(const speedmpc_qp_workspace *ws, const double *dd, cons
     double p = 1.0, q = 1.0;
     for (int i = 0; i < M; ++i) {
         const double dt = ds[i] - Ad[i];
-        if (dt < 0.0 && -ws->t[i] / dt < p) p = -ws->t[i] / dt;
+        if (dt < 0.0 && -ws->iterate.t[i] / dt < p) p = -ws->iterate.t[i] / dt;
     }
-    p = max_step(ws->s, ds, M, p);
+    p = max_step(ws->iterate.s, ds, M, p);
     for (int j = 0; j < N; ++j) {
-        if (dd[j] < 0.0 && -ws->tl[j] / dd[j] < p) p = -ws->tl[j] / dd[j];
-        if (dd[j] > 0.0 && ws->tu[j] / dd[j] < p) p = ws->tu[j] / dd[j];
+        if (dd[j] < 0.0 && -ws->iterate.tl[j] / dd[j] < p) p = -ws->iterate.tl[j] / dd[j];
+        if (dd[j] > 0.0 && ws->iterate.tu[j] / dd[j] < p) p = ws->iterate.tu[j] / dd[j];
     }
-    q = max_step(ws->lam, dlam, M, q);
-    q = max_step(ws->nu, dnu, M, q);
-    q = max_step(ws->zl, dzl, N, q);
-    q = max_step(ws->zu, dzu, N, q);
+    q = max_step(ws->iterate.lam, dlam, M, q);
+    q = max_step(ws->iterate.nu, dnu, M, q);
+    q = max_step(ws->iterate.zl, dzl, N, q);
+    q = max_step(ws->iterate.zu, dzu, N, q);
     *primal = p;
     *dual = q;
 }
 
 static double complementarity(const speedmpc_qp_workspace *ws) {
     double sum = 0.0;
-    for (int i = 0; i < M; ++i) sum += ws->lam[i] * ws->t[i] + ws->nu[i] * ws->s[i];
-    for (int j = 0; j < N; ++j) sum += ws->zl[j] * ws->tl[j] + ws->zu[j] * ws->tu[j];
+    for (int i = 0; i < M; ++i) sum += ws->iterate.lam[i] * ws->iterate.t[i] + ws->iterate.nu[i] * ws->iterate.s[i];
+    for (int j = 0; j < N; ++j) sum += ws->iterate.zl[j] * ws->iterate.tl[j] + ws->iterate.zu[j] * ws->iterate.tu[j];
     return sum / (double)(2 * (M + N));
 }
 
@@ -180,25 +182,25 @@ static double stationarity(speedmpc_qp_workspace *ws, const speedmpc_qp_data *qp
     double norm = 0.0;
     for (int a = 0; a < N; ++a) {
         const double *row = qp->H + (long)a * N;
-        double value = qp->g[a] - ws->zl[a] + ws->zu[a];
-        for (int b = 0; b < N; ++b) value += row[b] * ws->d[b];
+        double value = qp->g[a] - ws->iterate.zl[a] + ws->iterate.zu[a];
+        for (int b = 0; b < N; ++b) value += row[b] * ws->iterate.d[b];
         ws->r_d[a] = value;
     }
-    add_rows_transposed(qp, ws->lam, ws->r_d);
+    add_rows_transposed(qp, ws->iterate.lam, ws->r_d);
     for (int a = 0; a < N; ++a) norm = fmax(norm, fabs(ws->r_d[a]));
     for (int i = 0; i < M; ++i) {
-        ws->r_s[i] = qp->rho1[i] + 2.0 * qp->rho2[i] * ws->s[i] - ws->lam[i] - ws->nu[i];
+        ws->r_s[i] = qp->rho1[i] + 2.0 * qp->rho2[i] * ws->iterate.s[i] - ws->iterate.lam[i] - ws->iterate.nu[i];
         norm = fmax(norm, fabs(ws->r_s[i]));
     }
     return norm;
 }
 
 static void primal_slacks(speedmpc_qp_workspace *ws, const speedmpc_qp_data *qp) {
-    rows_times(qp, ws->d, ws->Ad);
-    for (int i = 0; i < M; ++i) ws->t[i] = ws->s[i] - qp->c[i] - ws->Ad[i];
+    rows_times(qp, ws->iterate.d, ws->Ad);
+    for (int i = 0; i < M; ++i) ws->iterate.t[i] = ws->iterate.s[i] - qp->c[i] - ws->Ad[i];
     for (int j = 0; j < N; ++j) {
-        ws->tl[j] = ws->d[j] - qp->lb[j];
-        ws->tu[j] = qp->ub[j] - ws->d[j];
+        ws->iterate.tl[j] = ws->iterate.d[j] - qp->lb[j];
+        ws->iterate.tu[j] = qp->ub[j] - ws->iterate.d[j];
     }
 }
 
@@ -208,14 +210,14 @@ static void initialise(speedmpc_qp_workspace *ws, const speedmpc_qp_data *qp) {
         double value = 0.0;
         if (value < qp->lb[j] + margin) value = qp->lb[j] + margin;
         if (value > qp->ub[j] - margin) value = qp->ub[j] - margin;
-        ws->d[j] = value;
-        ws->zl[j] = ws->zu[j] = INITIAL_GAP;
+        ws->iterate.d[j] = value;
+        ws->iterate.zl[j] = ws->iterate.zu[j] = INITIAL_GAP;
     }
-    rows_times(qp, ws->d, ws->Ad);
+    rows_times(qp, ws->iterate.d, ws->Ad);
     for (int i = 0; i < M; ++i) {
         const double violation = qp->c[i] + ws->Ad[i];
-        ws->s[i] = (violation > 0.0 ? violation : 0.0) + INITIAL_GAP;
-        ws->lam[i] = ws->nu[i] = INITIAL_GAP;
+        ws->iterate.s[i] = (violation > 0.0 ? violation : 0.0) + INITIAL_GAP;
+        ws->iterate.lam[i] = ws->iterate.nu[i] = INITIAL_GAP;
     }
     primal_slacks(ws, qp);
 }
@@ -225,40 +227,16 @@ static double model_objective(speedmpc_qp_workspace *ws, const speedmpc_qp_data 
     for (int a = 0; a < N; ++a) {
         const double *row = qp->H + (long)a * N;
         double hd = 0.0;
-        for (int b = 0; b < N; ++b) hd += row[b] * ws->d[b];
-        value += ws->d[a] * (0.5 * hd + qp->g[a]);
+        for (int b = 0; b < N; ++b) hd += row[b] * ws->iterate.d[b];
+        value += ws->iterate.d[a] * (0.5 * hd + qp->g[a]);
     }
-    rows_times(qp, ws->d, ws->Ad);
+    rows_times(qp, ws->iterate.d, ws->Ad);
     for (int i = 0; i < M; ++i) {
         double violation = qp->c[i] + ws->Ad[i];
         if (violation < 0.0) violation = 0.0;
         value += qp->rho1[i] * violation + qp->rho2[i] * violation * violation;
     }
     return value;
-}
-
-static void save_best(speedmpc_qp_workspace *ws) {
-    memcpy(ws->best_d, ws->d, sizeof ws->d);
-    memcpy(ws->best_s, ws->s, sizeof ws->s);
-    memcpy(ws->best_lam, ws->lam, sizeof ws->lam);
-    memcpy(ws->best_nu, ws->nu, sizeof ws->nu);
-    memcpy(ws->best_zl, ws->zl, sizeof ws->zl);
-    memcpy(ws->best_zu, ws->zu, sizeof ws->zu);
-    memcpy(ws->best_t, ws->t, sizeof ws->t);
-    memcpy(ws->best_tl, ws->tl, sizeof ws->tl);
-    memcpy(ws->best_tu, ws->tu, sizeof ws->tu);
-}
-
-static void restore_best(speedmpc_qp_workspace *ws) {
-    memcpy(ws->d, ws->best_d, sizeof ws->d);
-    memcpy(ws->s, ws->best_s, sizeof ws->s);
-    memcpy(ws->lam, ws->best_lam, sizeof ws->lam);
-    memcpy(ws->nu, ws->best_nu, sizeof ws->nu);
-    memcpy(ws->zl, ws->best_zl, sizeof ws->zl);
-    memcpy(ws->zu, ws->best_zu, sizeof ws->zu);
-    memcpy(ws->t, ws->best_t, sizeof ws->t);
-    memcpy(ws->tl, ws->best_tl, sizeof ws->tl);
-    memcpy(ws->tu, ws->best_tu, sizeof ws->tu);
 }
 
 /* The model's objective and the factorization (for speedmpc_qp_sensitivity) at the solution. */
@@ -268,10 +246,11 @@ static int finish(speedmpc_qp_workspace *ws, const speedmpc_qp_data *qp) {
     return SPEEDMPC_QP_SOLVED;
 }
 
-/* A solve about to fail with status ends with the best acceptable iterate instead, if it met one. */
-static int fail(speedmpc_qp_workspace *ws, const speedmpc_qp_data *qp, int has_best, int status) {
-    if (!has_best) return status;
-    restore_best(ws);
+/* A solve about to fail with status ends with the best acceptable iterate instead, if it met one
+ * (best: its stationarity, infinite for none). */
+static int fail(speedmpc_qp_workspace *ws, const speedmpc_qp_data *qp, double best, int status) {
+    if (!(best < INFINITY)) return status;
+    ws->iterate = ws->best;
     return finish(ws, qp);
 }
 
@@ -283,30 +262,28 @@ int speedmpc_qp_solve(speedmpc_qp_workspace *ws, const speedmpc_qp_data *qp, int
     double scale = 1.0;
     for (int j = 0; j < N; ++j) scale = fmax(scale, fabs(qp->g[j]));
     for (int i = 0; i < M; ++i) scale = fmax(scale, qp->rho1[i]);
-    int has_best = 0;
     double best = INFINITY;
     for (;;) {
         const double residual = stationarity(ws, qp);
         const double mu = complementarity(ws);
-        if (!(isfinite(residual) && isfinite(mu))) return fail(ws, qp, has_best, SPEEDMPC_QP_NOT_FINITE);
+        if (!(isfinite(residual) && isfinite(mu))) return fail(ws, qp, best, SPEEDMPC_QP_NOT_FINITE);
         if (residual <= tolerance * scale && mu <= tolerance * scale) break;
         if (mu <= tolerance * scale && residual <= ACCEPTABLE * tolerance * scale && residual < best) {
-            save_best(ws);
-            has_best = 1;
+            ws->best = ws->iterate;
             best = residual;
         }
-        if (ws->iterations == max_iter) return fail(ws, qp, has_best, SPEEDMPC_QP_ITERATION_CAP);
+        if (ws->iterations == max_iter) return fail(ws, qp, best, SPEEDMPC_QP_ITERATION_CAP);
         if (deadline > 0.0 && speedmpc_qp_clock() > deadline) return SPEEDMPC_QP_DEADLINE;
         ws->iterations += 1;
         if (factor(ws, qp)) return SPEEDMPC_QP_NOT_POSITIVE_DEFINITE;
         /* predictor */
         for (int i = 0; i < M; ++i) {
-            ws->r_lam[i] = ws->lam[i] * ws->t[i];
-            ws->r_nu[i] = ws->nu[i] * ws->s[i];
+            ws->r_lam[i] = ws->iterate.lam[i] * ws->iterate.t[i];
+            ws->r_nu[i] = ws->iterate.nu[i] * ws->iterate.s[i];
         }
         for (int j = 0; j < N; ++j) {
-            ws->r_zl[j] = ws->zl[j] * ws->tl[j];
-            ws->r_zu[j] = ws->zu[j] * ws->tu[j];
+            ws->r_zl[j] = ws->iterate.zl[j] * ws->iterate.tl[j];
+            ws->r_zu[j] = ws->iterate.zu[j] * ws->iterate.tu[j];
         }
         direction(ws, qp, ws->dd_aff, ws->ds_aff, ws->dlam_aff, ws->dnu_aff, ws->dzl_aff, ws->dzu_aff);
         double primal, dual;
@@ -315,12 +292,12 @@ int speedmpc_qp_solve(speedmpc_qp_workspace *ws, const speedmpc_qp_data *qp, int
         double mu_affine = 0.0;
         for (int i = 0; i < M; ++i) {
             const double dt = ws->ds_aff[i] - ws->Ad[i];
-            mu_affine += (ws->lam[i] + dual * ws->dlam_aff[i]) * (ws->t[i] + primal * dt);
-            mu_affine += (ws->nu[i] + dual * ws->dnu_aff[i]) * (ws->s[i] + primal * ws->ds_aff[i]);
+            mu_affine += (ws->iterate.lam[i] + dual * ws->dlam_aff[i]) * (ws->iterate.t[i] + primal * dt);
+            mu_affine += (ws->iterate.nu[i] + dual * ws->dnu_aff[i]) * (ws->iterate.s[i] + primal * ws->ds_aff[i]);
         }
         for (int j = 0; j < N; ++j) {
-            mu_affine += (ws->zl[j] + dual * ws->dzl_aff[j]) * (ws->tl[j] + primal * ws->dd_aff[j]);
-            mu_affine += (ws->zu[j] + dual * ws->dzu_aff[j]) * (ws->tu[j] - primal * ws->dd_aff[j]);
+            mu_affine += (ws->iterate.zl[j] + dual * ws->dzl_aff[j]) * (ws->iterate.tl[j] + primal * ws->dd_aff[j]);
+            mu_affine += (ws->iterate.zu[j] + dual * ws->dzu_aff[j]) * (ws->iterate.tu[j] - primal * ws->dd_aff[j]);
         }
         mu_affine /= (double)(2 * (M + N));
         const double ratio = mu_affine / mu;
@@ -337,22 +314,22 @@ int speedmpc_qp_solve(speedmpc_qp_workspace *ws, const speedmpc_qp_data *qp, int
         }
         direction(ws, qp, ws->dd, ws->ds, ws->dlam, ws->dnu, ws->dzl, ws->dzu);
         step_lengths(ws, ws->dd, ws->ds, ws->dlam, ws->dnu, ws->dzl, ws->dzu, ws->Ad, &primal, &dual);
-        if (primal < STALL_STEP && dual < STALL_STEP) return fail(ws, qp, has_best, SPEEDMPC_QP_ITERATION_CAP);
+        if (primal < STALL_STEP && dual < STALL_STEP) return fail(ws, qp, best, SPEEDMPC_QP_ITERATION_CAP);
         primal = fmin(1.0, STEP_TO_BOUNDARY * primal);
         dual = fmin(1.0, STEP_TO_BOUNDARY * dual);
         /* t, tl and tu move with the step (recomputing them from d and s could round a tiny one below 0) */
         for (int j = 0; j < N; ++j) {
-            ws->d[j] += primal * ws->dd[j];
-            ws->tl[j] += primal * ws->dd[j];
-            ws->tu[j] -= primal * ws->dd[j];
-            ws->zl[j] += dual * ws->dzl[j];
-            ws->zu[j] += dual * ws->dzu[j];
+            ws->iterate.d[j] += primal * ws->dd[j];
+            ws->iterate.tl[j] += primal * ws->dd[j];
+            ws->iterate.tu[j] -= primal * ws->dd[j];
+            ws->iterate.zl[j] += dual * ws->dzl[j];
+            ws->iterate.zu[j] += dual * ws->dzu[j];
         }
         for (int i = 0; i < M; ++i) {
-            ws->t[i] += primal * (ws->ds[i] - ws->Ad[i]);
-            ws->s[i] += primal * ws->ds[i];
-            ws->lam[i] += dual * ws->dlam[i];
-            ws->nu[i] += dual * ws->dnu[i];
+            ws->iterate.t[i] += primal * (ws->ds[i] - ws->Ad[i]);
+            ws->iterate.s[i] += primal * ws->ds[i];
+            ws->iterate.lam[i] += dual * ws->dlam[i];
+            ws->iterate.nu[i] += dual * ws->dnu[i];
         }
     }
     return finish(ws, qp);
@@ -368,7 +345,7 @@ void speedmpc_qp_sensitivity(speedmpc_qp_workspace *ws, const speedmpc_qp_data *
     for (int i = 0; i < M; ++i) {
         ws->r_s[i] = 0.0;
         ws->r_nu[i] = 0.0;
-        ws->r_lam[i] = -ws->lam[i] * dc[i];
+        ws->r_lam[i] = -ws->iterate.lam[i] * dc[i];
     }
     direction(ws, qp, dd, ws->ds, ws->dlam, ws->dnu, ws->dzl, ws->dzu);
 }

@@ -39,10 +39,17 @@ typedef struct {
     double lb[SPEEDMPC_QP_N], ub[SPEEDMPC_QP_N];
 } speedmpc_qp_data;
 
+/* A primal-dual point: the step d, the slacks s, the gaps t (rows), tl and tu (bounds) and their
+ * multipliers lam, nu, zl and zu. */
 typedef struct {
     double d[SPEEDMPC_QP_N], s[SPEEDMPC_QP_M];
     double lam[SPEEDMPC_QP_M], nu[SPEEDMPC_QP_M], zl[SPEEDMPC_QP_N], zu[SPEEDMPC_QP_N];
     double t[SPEEDMPC_QP_M], tl[SPEEDMPC_QP_N], tu[SPEEDMPC_QP_N];
+} speedmpc_qp_iterate;
+
+typedef struct {
+    speedmpc_qp_iterate iterate; /* the solution once solved */
+    speedmpc_qp_iterate best;    /* the best acceptable iterate met (see speedmpc_qp_solve) */
     /* the Newton system of the last iteration: its Cholesky factor and row weights */
     double L[SPEEDMPC_QP_N * SPEEDMPC_QP_N];
     double w[SPEEDMPC_QP_M], D[SPEEDMPC_QP_M], w_reduced[SPEEDMPC_QP_M];
@@ -54,10 +61,6 @@ typedef struct {
     double dd_aff[SPEEDMPC_QP_N], ds_aff[SPEEDMPC_QP_M], dlam_aff[SPEEDMPC_QP_M], dnu_aff[SPEEDMPC_QP_M];
     double dzl_aff[SPEEDMPC_QP_N], dzu_aff[SPEEDMPC_QP_N];
     double rhs[SPEEDMPC_QP_N], Ad[SPEEDMPC_QP_M], scratch[SPEEDMPC_QP_M];
-    /* the best acceptable iterate met (see speedmpc_qp_solve) */
-    double best_d[SPEEDMPC_QP_N], best_s[SPEEDMPC_QP_M], best_lam[SPEEDMPC_QP_M], best_nu[SPEEDMPC_QP_M];
-    double best_zl[SPEEDMPC_QP_N], best_zu[SPEEDMPC_QP_N], best_t[SPEEDMPC_QP_M], best_tl[SPEEDMPC_QP_N];
-    double best_tu[SPEEDMPC_QP_N];
     int iterations;
     double objective; /* of the model at the solution, slacks included */
 } speedmpc_qp_workspace;
