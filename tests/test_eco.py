@@ -16,19 +16,25 @@ from speedmpc.mpc.controllers.registry import REGISTRY, check_controller_tables
 from speedmpc.mpc.eco.optimum import OptimumSettings, fuel_optimum
 from speedmpc.mpc.eco.planner import EcoPlanner, EcoSettings
 from speedmpc.mpc.eco.study import (
+    CASES,
     TRIP_TIME_TOLERANCE,
     EcoCase,
     RouteNotFinished,
     Trip,
+    drive,
     trip_figures,
     tune_time_weight,
 )
 from speedmpc.mpc.simulation.closed_loop import run_closed_loop
 from speedmpc.scenarios.errors import ScenarioFileError
-from speedmpc.scenarios.routes import parse_route
+from speedmpc.scenarios.routes import load_route, parse_route
 from speedmpc.scenarios.scenario import parse_scenario
 
 SET_SPEED = 80 * KMH
+TOP_GEAR = 12
+TIME_WEIGHT = 0.0008
+"""A time weight near the tuned one of the car's route [kg/s]."""
+"""The truck's top gear, engaged at the set speed."""
 
 
 @pytest.fixture(scope="module")
@@ -40,11 +46,11 @@ def _route(points):
     return parse_route({"description": "d", "source": "s", "grade": points})
 
 
-def _scenario(controllers, pieces=((3000, 0),), duration=120.0, payload=20000.0):
+def _scenario(controllers, pieces=((3000, 0),), duration=120.0, payload=20000.0, vehicle="truck"):
     return parse_scenario(
         {
             "description": "eco test",
-            "vehicle": "truck",
+            "vehicle": vehicle,
             "duration": duration,
             "sample_time": 0.2,
             "initial_speed_kmh": 80.0,
@@ -60,7 +66,7 @@ def _scenario(controllers, pieces=((3000, 0),), duration=120.0, payload=20000.0)
 def test_on_a_level_road_the_plan_is_the_set_speed(truck):
     # The default time weight is the one at which the set speed is optimal on a level road.
     planner = EcoPlanner(truck, _route([[0, 0], [6000, 0]]), EcoSettings(), 20000.0)
-    positions, speeds = planner.plan(120.0, SET_SPEED, SET_SPEED)
+    positions, speeds = planner.plan(120.0, SET_SPEED, SET_SPEED, TOP_GEAR)
     assert positions[0] == 100.0 and positions[-1] == 100.0 + EcoSettings().lookahead
     grid = speeds[1:]
     assert np.all(np.abs(grid - SET_SPEED) <= 0.5 * EcoSettings().speed_step + 1e-9)
@@ -72,9 +78,10 @@ def test_the_plan_matches_the_optimum_over_the_same_road_at_the_same_time_weight
     settings = EcoSettings(lookahead=2000.0, accel_weight=0.0)
     road = _route([[0, 0], [500, 3], [1200, 3], [1300, -3], [2000, -3]])
     planner = EcoPlanner(truck, road, settings, 20000.0)
-    positions, speeds = planner.plan(0.0, SET_SPEED, SET_SPEED)
+    positions, speeds = planner.plan(0.0, SET_SPEED, SET_SPEED, TOP_GEAR)
     plan_time = float(np.sum(2 * np.diff(positions) / (speeds[1:] + speeds[:-1])))
-    optimum = fuel_optimum(truck, road, OptimumSettings(SET_SPEED, settings.band, plan_time, payload=20000.0))
+    grids = {"distance_step": settings.distance_step, "speed_step": settings.speed_step}
+    optimum = fuel_optimum(truck, road, OptimumSettings(SET_SPEED, settings.band, plan_time, payload=20000.0, **grids))
     assert optimum.trip_time <= plan_time + 1e-9
     assert np.max(np.abs(optimum.speed[1:] - speeds[1:])) <= settings.speed_step + 1e-9
     low, high = (SET_SPEED * (1 + b) for b in settings.band)
@@ -88,7 +95,7 @@ def test_a_larger_time_weight_plans_a_faster_trip(truck):
     times = []
     for weight in (0.002, 0.006, 0.02):
         planner = EcoPlanner(truck, road, EcoSettings(time_weight=weight), 20000.0)
-        positions, speeds = planner.plan(0.0, SET_SPEED, SET_SPEED)
+        positions, speeds = planner.plan(0.0, SET_SPEED, SET_SPEED, TOP_GEAR)
         times.append(float(np.sum(2 * np.diff(positions) / (speeds[1:] + speeds[:-1]))))
     assert times[0] > times[1] > times[2]
 
@@ -98,7 +105,7 @@ def test_the_acceleration_weight_smooths_the_plan(truck):
     roughness = []
     for accel_weight in (0.0, 0.003, 0.1):
         planner = EcoPlanner(truck, road, EcoSettings(accel_weight=accel_weight), 20000.0)
-        _, speeds = planner.plan(0.0, SET_SPEED, SET_SPEED)
+        _, speeds = planner.plan(0.0, SET_SPEED, SET_SPEED, TOP_GEAR)
         roughness.append(float(np.sum(np.diff(speeds[1:]) ** 2)))
     assert roughness[0] >= roughness[1] >= roughness[2] and roughness[2] < roughness[0]
 
@@ -120,6 +127,24 @@ def test_on_a_flat_road_the_eco_mpc_holds_its_band_and_uses_no_more_fuel_than_th
     assert fuel["eco"]["fuel_kg"] <= fuel["pi"]["fuel_kg"] * 1.0005
     assert fuel["eco"]["trip_time_s"] <= fuel["pi"]["trip_time_s"] * 1.001
     assert eco.metrics["fallbacks"] == 0
+
+
+@pytest.mark.slow
+def test_over_the_car_s_route_a_plan_that_follows_the_shift_schedule_saves_fuel():
+    # At 80 km/h the car's schedule holds 6th and 7th at a light throttle but engages 7th only after a lift
+    # of the throttle: the plan that chooses the gear assumes 7th where the car is in 6th; the plan that
+    # follows the schedule knows the gear it is in and keeps 7th after the descents that engage it.
+    case = next(case for case in CASES if case.vehicle == "car")
+    route, car = load_route(case.route), build_vehicle(load_vehicle(case.vehicle))
+    trips = {
+        gears: drive(case, route, car, "eco", {"gears": gears, "time_weight": TIME_WEIGHT})
+        for gears in ("schedule", "follow")
+    }
+    in_seventh = {gears: np.count_nonzero(trip.result.series["gear"] == 7) for gears, trip in trips.items()}
+    assert in_seventh["follow"] > 10 * in_seventh["schedule"]
+    schedule, follow = trips["schedule"].figures, trips["follow"].figures
+    assert follow["fuel_kg"] < 0.99 * schedule["fuel_kg"]
+    assert follow["trip_time_s"] <= schedule["trip_time_s"] + 1.0
 
 
 def test_over_a_hill_the_eco_mpc_saves_fuel_against_the_pi_at_no_longer_trip_time(truck):

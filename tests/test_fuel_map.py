@@ -150,7 +150,9 @@ def test_the_optimum_on_the_map_is_what_the_model_burns_along_it():
         }
     )
     payload = 20000.0
-    optimum = fuel_optimum(model, route, OptimumSettings(80 * KMH, payload=payload, distance_step=100.0))
+    optimum = fuel_optimum(
+        model, route, OptimumSettings(80 * KMH, payload=payload, distance_step=100.0, speed_step=0.1)
+    )
     v0, v1 = optimum.speed[:-1], optimum.speed[1:]
     step = np.diff(optimum.position)
     grade = route.mean_grade(optimum.position[:-1], optimum.position[1:])

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import csv
 import io
+import itertools
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -13,9 +15,10 @@ import pytest
 from speedmpc.models.constants import AIR_DENSITY, GRAVITY, KMH
 from speedmpc.models.dynamics import build_vehicle
 from speedmpc.models.errors import SettingError
+from speedmpc.models.gears import Gearbox
 from speedmpc.models.vehicle_file import load_vehicle
-from speedmpc.mpc.cli import main
-from speedmpc.mpc.eco.optimum import OptimumSettings, fuel_optimum
+from speedmpc.mpc.cli import build_parser, main
+from speedmpc.mpc.eco.optimum import OptimumSettings, StageCosts, best_following_path, fuel_optimum
 from speedmpc.scenarios.routes import load_route, parse_route
 
 
@@ -144,13 +147,30 @@ def test_the_trip_time_is_met_and_a_longer_one_costs_less_fuel(truck):
         fuel_optimum(truck, route, OptimumSettings(80 * KMH, trip_time=1000.0, payload=20000.0, distance_step=200.0))
 
 
-def test_halving_both_grids_changes_the_fuel_by_less_than_0_2_percent(truck):
+def test_halving_both_grids_of_twice_the_default_changes_the_truck_s_fuel_by_less_than_0_2_percent(truck):
     route = load_route("truck_hilly_highway")
-    settings = OptimumSettings(80 * KMH, payload=20000.0)
+    default = OptimumSettings(80 * KMH, payload=20000.0)
+    settings = replace(default, distance_step=2 * default.distance_step, speed_step=2 * default.speed_step)
     coarse = fuel_optimum(truck, route, settings)
     fine = fuel_optimum(truck, route, settings.halved())
     assert abs(fine.fuel_kg / coarse.fuel_kg - 1.0) < 0.002
     assert abs(fine.trip_time - coarse.trip_time) < 1.0
+
+
+@pytest.mark.slow
+def test_halving_the_default_grids_changes_the_car_s_fuel_by_less_than_0_2_percent():
+    # The car's optimum converges slowest (its fuel falls by 0.30 % from 50 m x 0.1 m/s to the default grids).
+    car = build_vehicle(load_vehicle("car"))
+    settings = OptimumSettings(80 * KMH)
+    coarse = fuel_optimum(car, load_route("car_hilly_road"), settings)
+    fine = fuel_optimum(car, load_route("car_hilly_road"), settings.halved())
+    assert abs(fine.fuel_kg / coarse.fuel_kg - 1.0) < 0.002
+
+
+def test_the_command_s_default_grids_are_the_optimum_s():
+    args = build_parser().parse_args(["optimum", "car_hilly_road"])
+    settings = OptimumSettings(1.0)
+    assert (float(args.distance_step), float(args.speed_step)) == (settings.distance_step, settings.speed_step)
 
 
 def test_free_gears_save_at_least_what_the_schedule_allows(truck):
@@ -211,3 +231,42 @@ def test_bad_arguments_of_the_command_end_in_one_line(tmp_path, capsys, option, 
     err = capsys.readouterr().err.strip()
     assert message in err and err.count("\n") == 0
     assert not (tmp_path / "o").exists()
+
+
+def test_the_following_gear_shifts_as_the_plant_s_gearbox_does():
+    car = build_vehicle(load_vehicle("car"))
+    p = car.params
+    costs = StageCosts(car, _route(1.0, 1000.0), OptimumSettings(80 * KMH))
+    fuel, next_gear = costs.following(3)
+    ends = {g: c["load"][..., 2] for g, c in costs._per_gear(3, restrict=False)}
+    checked = set()
+    for g, load in ends.items():
+        for i, j in zip(*np.nonzero(np.isfinite(fuel[g]))):
+            gearbox = Gearbox(p, gear=g + 1)  # long in its gear, no shift under way
+            gearbox.update(costs.speeds[j], load[i, j], 0.1)
+            assert next_gear[g, i, j] == gearbox.gear - 1
+            checked.add(gearbox.gear - g - 1)
+    assert checked == {-1, 0, 1}  # downshifts, holds and upshifts all met
+
+
+def test_the_following_path_is_the_cheapest_of_all_paths():
+    rng = np.random.default_rng(7)
+    gears, n, count = 3, 4, 4
+    stages = []
+    for _ in range(count):
+        fuel = rng.uniform(1.0, 2.0, (gears, n, n))
+        fuel[rng.uniform(size=fuel.shape) < 0.2] = np.inf
+        stages.append((fuel, rng.integers(0, gears, (gears, n, n)).astype(np.int8)))
+    step_cost, terminal = rng.uniform(0.0, 0.5, (n, n)), np.array([np.inf, 0.0, 0.3, np.inf])
+
+    def cost(path, gear):
+        total = 0.0
+        for (fuel, next_gear), i, j in zip(stages, path[:-1], path[1:]):
+            total += fuel[gear, i, j] + step_cost[i, j]
+            gear = next_gear[gear, i, j]
+        return total + terminal[path[-1]]
+
+    for start, gear in ((0, 0), (2, 1), (3, 2)):
+        cheapest = min(cost((start, *rest), gear) for rest in itertools.product(range(n), repeat=count))
+        path = best_following_path(stages, step_cost, start, gear, terminal)
+        assert cost(tuple(path), gear) == pytest.approx(cheapest, rel=1e-12)

@@ -72,9 +72,11 @@ ECO_PLANNER = {
     "distance_step_m": ("Stage length of the plan.", "m", "> 0", f"`{_ECO.distance_step:g}`"),
     "speed_step_mps": ("Speed grid step of the plan.", "m/s", "> 0", f"`{_ECO.speed_step:g}`"),
     "gears": (
-        "Gears of the plan: those the shift schedule holds, or any between idle and cut-off.",
+        "Gears of the plan: a decision of each stage among those the shift schedule holds (`schedule`) or any "
+        "between idle and cut-off (`free`); or a state that starts at the engaged gear and shifts as the schedule "
+        "does (`follow`).",
         "-",
-        '`"schedule"`, `"free"`',
+        '`"schedule"`, `"free"`, `"follow"`',
         f'`"{_ECO.gears}"`',
     ),
     "accel_weight": (

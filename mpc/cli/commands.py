@@ -180,8 +180,8 @@ def _optimum(subparsers) -> None:
         choices=("willans", "bsfc_map"),
         help="fuel model instead of the vehicle file's: its Willans line or its BSFC map",
     )
-    optimum.add_argument("--distance-step", default="50", metavar="M", help="stage length (default: %(default)s)")
-    optimum.add_argument("--speed-step", default="0.1", metavar="MPS", help="speed grid step (default: %(default)s)")
+    optimum.add_argument("--distance-step", default="25", metavar="M", help="stage length (default: %(default)s)")
+    optimum.add_argument("--speed-step", default="0.05", metavar="MPS", help="speed grid step (default: %(default)s)")
     optimum.add_argument(
         "--check-grid", action="store_true", help="also solve on halved grids and report the change of fuel"
     )

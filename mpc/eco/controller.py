@@ -2,7 +2,7 @@
 
 Whenever the vehicle enters a stage of the road (or the set speed changes) the planner
 (:class:`speedmpc.mpc.eco.planner.EcoPlanner`) plans the fuel-optimal speed over the
-look-ahead from the measured position and speed; at every sample the plan,
+look-ahead from the measured position, speed and gear; at every sample the plan,
 sampled at the positions the vehicle reaches following it, becomes the reference of the
 tracking MPC (:class:`speedmpc.mpc.controllers.nmpc.controller.MPCController`), whose compiled
 step, status checks, deadline and fallbacks are unchanged. The command's computation time is
@@ -84,7 +84,7 @@ class EcoMPCController(Controller):
         key = (self.planner.stage_index(position), set_speed)
         planning = 0.0
         if key != self._planned:
-            self.last_plan, self._planned = self.planner.plan(position, speed, set_speed), key
+            self.last_plan, self._planned = self.planner.plan(position, speed, set_speed, observation.gear), key
             planning = time.perf_counter() - start
         self.plan_times.append(planning)
         positions, speeds = self.last_plan

@@ -79,8 +79,8 @@ class OptimumSettings:
     set_speed: float
     band: tuple[float, float] = (-0.08, 0.05)
     trip_time: float | None = None
-    distance_step: float = 50.0
-    speed_step: float = 0.1
+    distance_step: float = 25.0
+    speed_step: float = 0.05
     payload: float = 0.0
     headwind: float = 0.0
     gears: str = "schedule"
@@ -302,15 +302,66 @@ class StageCosts:
         self.time = 2.0 * self.step / (speeds[:, None] + speeds[None, :])
         self._weights = (self.step / 6.0, 4.0 * self.step / 6.0, self.step / 6.0)
         self._cache: dict[int, dict[str, np.ndarray]] = {}
+        self._following: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     def stage(self, k: int) -> dict[str, np.ndarray]:
         """Stage ``k``'s transitions: ``fuel``, ``gear`` (index), ``braking_energy`` [J] ``(n, n)``, and ``load``
         and ``brake`` at the stage's start, middle and end ``(n, n, 3)``."""
         if k not in self._cache:
-            self._cache[k] = self._compute(k)
+            self._cache[k] = self._best_gear(k)
         return self._cache[k]
 
-    def _compute(self, k: int) -> dict[str, np.ndarray]:
+    def following(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Stage ``k`` in each gear, the gear a state that follows the shift schedule.
+
+        Returns
+        -------
+        fuel : numpy.ndarray
+            ``(G, n, n)``: the fuel [kg] of each transition in each gear (0-based, all ``G`` gears of the
+            vehicle; ``inf`` where that gear cannot drive it), whatever the schedule would hold.
+        next_gear : numpy.ndarray
+            ``(G, n, n)``: the gear (0-based) of the next stage: one up where the engine speed at the stage's
+            end lies above the schedule's upshift speed at the throttle there, one down where it lies below
+            the downshift speed, else the same (the gearbox's anti-hunting check is not modelled).
+        """
+        if k not in self._following:
+            p, n = self.params, len(self.speeds)
+            gears = np.arange(p.n_gears)
+            fuel = np.full((p.n_gears, n, n), np.inf)
+            next_gear = np.broadcast_to(gears[:, None, None], fuel.shape).astype(np.int8)
+            for g, costs in self._per_gear(k, restrict=False):
+                fuel[g] = costs["fuel"]
+                engine = self._ratios[g] * self.speeds[None, :] / p.tyres.radius
+                up, down = shift_speeds(p, costs["load"][..., 2])
+                shifted = np.where((engine > up) & (g + 1 < p.n_gears), g + 1, g)
+                next_gear[g] = np.where((engine < down) & (g + 1 > p.launch.start_gear), g - 1, shifted)
+            self._following[k] = (fuel, next_gear)
+        return self._following[k]
+
+    def _best_gear(self, k: int) -> dict[str, np.ndarray]:
+        """Stage ``k`` with the gear a decision: in each transition the least fuel over the allowed gears."""
+        n = len(self.speeds)
+        best = {"fuel": np.full((n, n), np.inf), "gear": np.zeros((n, n), dtype=np.int8)}
+        best["braking_energy"] = np.zeros((n, n))
+        best["load"], best["brake"] = np.zeros((n, n, 3)), np.zeros((n, n, 3))
+        for g, costs in self._per_gear(k, restrict=self.settings.gears == "schedule"):
+            fuel, braking_energy = costs["fuel"], costs["braking_energy"]
+            # The least fuel; between equal fuel (idling, braking) the gear whose engine brakes most.
+            current = best["fuel"]
+            with np.errstate(invalid="ignore"):
+                tie = np.isfinite(fuel) & (np.abs(fuel - current) <= 1e-12 * np.abs(fuel))
+            better = (fuel < current) & ~tie | tie & (braking_energy < best["braking_energy"])
+            best["fuel"] = np.where(better, fuel, current)
+            best["gear"] = np.where(better, g, best["gear"])
+            best["braking_energy"] = np.where(better, braking_energy, best["braking_energy"])
+            best["load"] = np.where(better[..., None], costs["load"], best["load"])
+            best["brake"] = np.where(better[..., None], costs["brake"], best["brake"])
+        return best
+
+    def _per_gear(self, k: int, restrict: bool):
+        """Stage ``k``'s transitions in each usable gear: yields ``(g, costs)``, ``g`` 0-based and ``costs`` with
+        ``fuel``, ``braking_energy`` ``(n, n)`` and ``load``, ``brake`` ``(n, n, 3)``; with ``restrict``,
+        only where the shift schedule holds the gear (``inf`` fuel elsewhere)."""
         p, settings, n = self.params, self.settings, len(self.speeds)
         ends = self.step * np.array([k - 1, k, k + 1, k + 2], dtype=float)
         grade = float(self.route.mean_grade(ends[1], ends[2]))
@@ -322,9 +373,6 @@ class StageCosts:
         # The pedal's force is linear up to the tyres' limit; the DP stays well inside it.
         reach = min(1.0, 0.9 * p.tyres.friction_coefficient * normal / p.brakes.max_force)
         sampled = self._evaluate(grade)
-        best = {"fuel": np.full((n, n), np.inf), "gear": np.zeros((n, n), dtype=np.int8)}
-        best["braking_energy"] = np.zeros((n, n))
-        best["load"], best["brake"] = np.zeros((n, n, 3)), np.zeros((n, n, 3))
         for g in np.unique(self._gear_index):
             rows = self._gear_index == g
             columns = []
@@ -342,7 +390,7 @@ class StageCosts:
                     brake = BRAKE_PROBE * (a0 - self.acceleration) / (a0 - ab)
                 driving = (load >= 0.0) & (load <= 1.0)
                 braking = (load < 0.0) & (brake <= reach)
-                if settings.gears == "schedule":
+                if restrict:
                     engine = self._ratios[g] * v / p.tyres.radius
                     held = _schedule_holds(p, g + 1, engine, np.where(driving, load, 0.0))
                     driving &= held
@@ -352,19 +400,17 @@ class StageCosts:
                 braking_energy += weight * np.where(braking, fb * brake / BRAKE_PROBE, 0.0)
                 loads.append(np.where(driving, load, 0.0))
                 brakes.append(np.where(braking, brake, 0.0))
-            # The least fuel; between equal fuel (idling, braking) the gear whose engine brakes most.
-            current = best["fuel"]
-            with np.errstate(invalid="ignore"):
-                tie = np.isfinite(fuel) & (np.abs(fuel - current) <= 1e-12 * np.abs(fuel))
-            better = (fuel < current) & ~tie | tie & (braking_energy < best["braking_energy"])
-            best["fuel"] = np.where(better, fuel, current)
-            best["gear"] = np.where(better, g, best["gear"])
-            best["braking_energy"] = np.where(better, braking_energy, best["braking_energy"])
-            best["load"] = np.where(better[..., None], np.stack(loads, axis=-1), best["load"])
-            best["brake"] = np.where(better[..., None], np.stack(brakes, axis=-1), best["brake"])
-        best["fuel"][self.speeds > start_limit + 1e-9, :] = np.inf
-        best["fuel"][:, self.speeds > end_limit + 1e-9] = np.inf
-        return best
+            fuel[self.speeds > start_limit + 1e-9, :] = np.inf
+            fuel[:, self.speeds > end_limit + 1e-9] = np.inf
+            yield (
+                g,
+                {
+                    "fuel": fuel,
+                    "braking_energy": braking_energy,
+                    "load": np.stack(loads, axis=-1),
+                    "brake": np.stack(brakes, axis=-1),
+                },
+            )
 
 
 @dataclass(frozen=True)
@@ -496,6 +542,44 @@ def best_path(fuel, step_cost: np.ndarray, start: int, terminal: np.ndarray) -> 
     path[0] = start
     for k in range(count):
         path[k + 1] = policy[k, path[k]]
+    return path
+
+
+def best_following_path(
+    stages, step_cost: np.ndarray, start: int, gear: int, terminal: np.ndarray
+) -> np.ndarray | None:
+    """As :func:`best_path`, the gear a state that follows the shift schedule from ``gear`` (0-based).
+
+    Parameters
+    ----------
+    stages : sequence of tuple
+        Each stage's ``(fuel, next_gear)`` ``(G, n, n)`` (:meth:`StageCosts.following`).
+    step_cost, start, terminal
+        As :func:`best_path`; the terminal cost is alike in every gear.
+    gear : int
+        The gear (0-based) engaged at the start.
+
+    Returns
+    -------
+    numpy.ndarray or None
+        ``len(stages) + 1`` grid indices; ``None`` if every path from ``start`` in ``gear`` costs ``inf``.
+    """
+    gears, n = stages[0][0].shape[:2]
+    ends = np.arange(n)[None, None, :]
+    cost_to_go = np.broadcast_to(terminal, (gears, n))
+    policy = []
+    for fuel, next_gear in reversed(stages):
+        total = fuel + step_cost[None] + cost_to_go[next_gear, ends]
+        choice = np.argmin(total, axis=2)
+        policy.append(choice)
+        cost_to_go = np.take_along_axis(total, choice[..., None], axis=2)[..., 0]
+    if not np.isfinite(cost_to_go[gear, start]):
+        return None
+    path = np.empty(len(stages) + 1, dtype=np.int32)
+    path[0] = start
+    for k, (choice, (_, next_gear)) in enumerate(zip(reversed(policy), stages)):
+        path[k + 1] = choice[gear, path[k]]
+        gear = next_gear[gear, path[k], path[k + 1]]
     return path
 
 

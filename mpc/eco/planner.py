@@ -22,7 +22,7 @@ import numpy as np
 
 from speedmpc.models.dynamics import VehicleModel
 from speedmpc.models.errors import SettingError
-from speedmpc.mpc.eco.optimum import GEAR_CHOICES, OptimumSettings, StageCosts, best_path
+from speedmpc.mpc.eco.optimum import GEAR_CHOICES, OptimumSettings, StageCosts, best_following_path, best_path
 from speedmpc.scenarios.routes import Route
 
 LEVEL = Route(
@@ -34,6 +34,8 @@ LEVEL = Route(
     np.zeros(2),
 )
 """A level road, on which the default time weight is found."""
+PLANNER_GEAR_CHOICES = (*GEAR_CHOICES, "follow")
+"""How the planner treats the gear (:attr:`EcoSettings.gears`)."""
 
 
 @dataclass(frozen=True)
@@ -53,7 +55,11 @@ class EcoSettings:
     speed_step : float
         Speed grid step [m/s].
     gears : str
-        As :attr:`speedmpc.mpc.eco.optimum.OptimumSettings.gears`.
+        ``"schedule"`` and ``"free"``: the gear a decision of each stage, as
+        :attr:`speedmpc.mpc.eco.optimum.OptimumSettings.gears`; ``"follow"``: the gear a state that
+        starts at the engaged gear and follows the shift schedule (:meth:`StageCosts.following`), so
+        that the plan pays for the gear the gearbox will be in, and can lift the throttle to make it
+        upshift.
     accel_weight : float
         Weight [kg s³/m²] of ``a² Δt`` per stage (``a`` its uniform acceleration): keeps the plan from
         the stage-to-stage pulses the optimum may take, which the engine's torque lag and the shift
@@ -76,8 +82,8 @@ class EcoSettings:
             raise SettingError(owner, "time_weight", self.time_weight, "must be a number >= 0 kg/s, or None")
         if not (math.isfinite(self.accel_weight) and self.accel_weight >= 0.0):
             raise SettingError(owner, "accel_weight", self.accel_weight, "must be a number >= 0 kg s^3/m^2")
-        if self.gears not in GEAR_CHOICES:
-            raise SettingError(owner, "gears", self.gears, f"must be one of {list(GEAR_CHOICES)}")
+        if self.gears not in PLANNER_GEAR_CHOICES:
+            raise SettingError(owner, "gears", self.gears, f"must be one of {list(PLANNER_GEAR_CHOICES)}")
         OptimumSettings(1.0, self.band, None, self.distance_step, self.speed_step)  # checks the band and the grids
 
 
@@ -105,8 +111,9 @@ class EcoPlanner:
         key = round(set_speed, 9)
         if key not in self._costs:
             s = self.settings
+            decision = s.gears if s.gears in GEAR_CHOICES else "schedule"  # "follow": the default weight's gear
             optimum = OptimumSettings(
-                set_speed, s.band, None, s.distance_step, s.speed_step, self.payload, self.headwind, s.gears
+                set_speed, s.band, None, s.distance_step, s.speed_step, self.payload, self.headwind, decision
             )
             costs = StageCosts(self.model, self.road, optimum)
             weight = s.time_weight if s.time_weight is not None else level_time_weight(self.model, optimum)
@@ -117,7 +124,7 @@ class EcoPlanner:
         """Compute every stage of the road at ``set_speed`` now, so that no plan at it waits for one."""
         costs, _ = self._problem(set_speed)
         for k in range(self.stage_count):
-            costs.stage(k)
+            costs.following(k) if self.settings.gears == "follow" else costs.stage(k)
 
     @property
     def stage_count(self) -> int:
@@ -132,25 +139,35 @@ class EcoPlanner:
         """The time weight [kg/s] the plans at ``set_speed`` use."""
         return self._problem(set_speed)[1]
 
-    def plan(self, position: float, speed: float, set_speed: float) -> tuple[np.ndarray, np.ndarray]:
+    def plan(self, position: float, speed: float, set_speed: float, gear: int) -> tuple[np.ndarray, np.ndarray]:
         """Stage boundaries [m] and planned speeds [m/s] over the look-ahead, from the stage the vehicle is in.
 
         The plan starts at the start of the current stage with the measured speed (the grid speed
-        nearest it), so that its speed over the current stage is already the planned one; the
-        first speed returned is the measured one.
+        nearest it) and, with ``gears = "follow"``, the engaged ``gear`` (1-based), so that its speed over
+        the current stage is already the planned one; the first speed returned is the measured one.
         """
         costs, weight = self._problem(set_speed)
         step, n = costs.step, len(costs.speeds)
         first = self.stage_index(position)
-        stages = [costs.stage(k) for k in range(first, first + self.window)]
         start = int(np.argmin(np.abs(costs.speeds - speed)))
         end = int(np.argmin(np.abs(costs.speeds - set_speed)))
         step_cost = weight * costs.time + self.settings.accel_weight * costs.acceleration**2 * costs.time
-        fuel = [stage["fuel"] for stage in stages]
-        at_set_speed = np.where(np.arange(n) == end, 0.0, np.inf)
-        path = best_path(fuel, step_cost, start, at_set_speed)
+        window = range(first, first + self.window)
+        if self.settings.gears == "follow":
+            stages = [costs.following(k) for k in window]
+            engaged = int(gear) - 1
+
+            def solve(terminal):
+                return best_following_path(stages, step_cost, start, engaged, terminal)
+        else:
+            fuel = [costs.stage(k)["fuel"] for k in window]
+
+            def solve(terminal):
+                return best_path(fuel, step_cost, start, terminal)
+
+        path = solve(np.where(np.arange(n) == end, 0.0, np.inf))
         if path is None:  # the set speed cannot be reached at the end of the look-ahead: free there
-            path = best_path(fuel, step_cost, start, np.zeros(n))
+            path = solve(np.zeros(n))
         if path is None:  # no transition from the measured speed at all: hold it
             path = np.full(self.window + 1, start, dtype=np.int32)
         positions = step * np.arange(first, first + self.window + 1)

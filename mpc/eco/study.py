@@ -48,12 +48,15 @@ class EcoCase:
         [m/s].
     payload : float
         [kg].
+    planner_gears : str
+        The eco planner's gear model (:attr:`speedmpc.mpc.eco.planner.EcoSettings.gears`).
     """
 
     route: str
     vehicle: str
     set_speed: float
     payload: float = 0.0
+    planner_gears: str = "schedule"
 
     @property
     def name(self) -> str:
@@ -65,9 +68,12 @@ CASES = (
     EcoCase("truck_hilly_highway", "truck", 80.0 * KMH, 20000.0),
     EcoCase("truck_rolling_highway", "truck", 80.0 * KMH, 20000.0),
     EcoCase("truck_flat_highway", "truck", 80.0 * KMH, 20000.0),
-    EcoCase("car_hilly_road", "car", 80.0 * KMH, 0.0),
+    EcoCase("car_hilly_road", "car", 80.0 * KMH, 0.0, planner_gears="follow"),
 )
-"""The study's cases: the truck (20 t payload) on the three highways, the car on its road."""
+"""The study's cases: the truck (20 t payload) on the three highways, the car on its road. The car's planner
+follows its shift schedule: at 80 km/h its schedule holds 6th, 7th and 8th gear at a light throttle but
+engages 7th only after a lift of the throttle above 75.9 km/h, so a plan that chooses the gear plans in
+one the car is not in (docs/eco.md)."""
 SAMPLE_TIME = 0.2
 """Controller sample time [s]."""
 TRIP_TIME_TOLERANCE = 1.0
@@ -273,7 +279,7 @@ def run_case(
     say(f"  optimum at the PI's trip time: {dp.fuel_l_per_100km:.3f} l/100 km, weight {dp.time_weight:.5f} kg/s")
 
     def eco_run(weight: float) -> Trip:
-        return drive(case, route, model, "eco", {"time_weight": weight})
+        return drive(case, route, model, "eco", {"time_weight": weight, "gears": case.planner_gears})
 
     weight, eco, tuning = tune_time_weight(eco_run, target, dp.time_weight, say)
     eco_time = eco.figures["trip_time_s"]
@@ -288,6 +294,7 @@ def run_case(
         "payload_kg": case.payload,
         "fuel_model": fuel_model,
         "band_pct": [100.0 * b for b in base.band],
+        "planner_gears": case.planner_gears,
         "pi": pi.figures,
         "mpc": mpc.figures,
         "eco": {**eco.figures, "time_weight_kg_per_s": weight},
