@@ -322,7 +322,8 @@ class StageCosts:
         next_gear : numpy.ndarray
             ``(G, n, n)``: the gear (0-based) of the next stage: one up where the engine speed at the stage's
             end lies above the schedule's upshift speed at the throttle there, one down where it lies below
-            the downshift speed, else the same (the gearbox's anti-hunting check is not modelled).
+            the downshift speed, else the same. Not modelled: the gearbox's anti-hunting check, its minimum
+            time in gear and the shift's torque interruption.
         """
         if k not in self._following:
             p, n = self.params, len(self.speeds)
