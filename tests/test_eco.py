@@ -147,6 +147,26 @@ def test_over_the_car_s_route_a_plan_that_follows_the_shift_schedule_saves_fuel(
     assert follow["trip_time_s"] <= schedule["trip_time_s"] + 1.0
 
 
+def test_plans_prepared_ahead_are_the_plans_computed_at_once(truck):
+    # The recursion of each stage's plan is advanced over the samples before the stage; completing it at
+    # once on entering the stage (a slice of 1 stage a sample is too little) gives the same commands.
+    scenario = _scenario({"eco": {}}, ((300, 0), (600, 3), (600, -3), (500, 0)), duration=60.0)
+    runs = {}
+    for slice_ in ("default", 1):
+        controller = REGISTRY["eco"].build(scenario, truck)
+        if slice_ != "default":
+            controller.preparation_slice = slice_
+        runs[slice_] = (controller, run_closed_loop(truck, controller, scenario.case))
+    (prepared, ahead), (late, at_once) = runs["default"], runs[1]
+    assert prepared.preparation_slice == 4  # 40 stages over the 10 samples a stage takes at 84 km/h
+    assert prepared.unprepared_plans == 1  # the run's first
+    assert late.unprepared_plans > 20
+    for name in ("v", "throttle", "brake", "gear"):
+        assert np.array_equal(ahead.series[name], at_once.series[name])
+    samples = len(ahead.series["t"])
+    assert np.all(ahead.series["solve_time"] >= np.asarray(prepared.feedback_times[:samples]))  # a part of it
+
+
 def test_over_a_hill_the_eco_mpc_saves_fuel_against_the_pi_at_no_longer_trip_time(truck):
     pieces = ((300, 0), (1000, 4), (200, 0), (1000, -4), (1800, 0))
     scenario = _scenario({"pi": {}, "eco": {}}, pieces, duration=230.0)

@@ -18,7 +18,7 @@ from speedmpc.models.errors import SettingError
 from speedmpc.models.gears import Gearbox
 from speedmpc.models.vehicle_file import load_vehicle
 from speedmpc.mpc.cli import build_parser, main
-from speedmpc.mpc.eco.optimum import OptimumSettings, StageCosts, best_following_path, fuel_optimum
+from speedmpc.mpc.eco.optimum import BackwardRecursion, OptimumSettings, StageCosts, fuel_optimum
 from speedmpc.scenarios.routes import load_route, parse_route
 
 
@@ -249,7 +249,7 @@ def test_the_following_gear_shifts_as_the_plant_s_gearbox_does():
     assert checked == {-1, 0, 1}  # downshifts, holds and upshifts all met
 
 
-def test_the_following_path_is_the_cheapest_of_all_paths():
+def test_the_following_path_is_the_cheapest_of_all_paths_in_one_go_or_in_slices():
     rng = np.random.default_rng(7)
     gears, n, count = 3, 4, 4
     stages = []
@@ -266,7 +266,17 @@ def test_the_following_path_is_the_cheapest_of_all_paths():
             gear = next_gear[gear, i, j]
         return total + terminal[path[-1]]
 
+    whole = BackwardRecursion(stages, step_cost, terminal, following=True)
+    whole.advance()
+    in_slices = BackwardRecursion(stages, step_cost, terminal, following=True)
+    for _ in range(2):
+        assert not in_slices.done
+        in_slices.advance(2)
+    in_slices.advance(2)  # nothing remains
     for start, gear in ((0, 0), (2, 1), (3, 2)):
         cheapest = min(cost((start, *rest), gear) for rest in itertools.product(range(n), repeat=count))
-        path = best_following_path(stages, step_cost, start, gear, terminal)
+        path = whole.path(start, gear)
         assert cost(tuple(path), gear) == pytest.approx(cheapest, rel=1e-12)
+        assert np.array_equal(in_slices.path(start, gear), path)
+    with pytest.raises(RuntimeError, match="not yet advanced"):
+        BackwardRecursion(stages, step_cost, terminal, following=True).path(0)

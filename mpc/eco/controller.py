@@ -5,12 +5,24 @@ Whenever the vehicle enters a stage of the road (or the set speed changes) the p
 look-ahead from the measured position, speed and gear; at every sample the plan,
 sampled at the positions the vehicle reaches following it, becomes the reference of the
 tracking MPC (:class:`speedmpc.mpc.controllers.nmpc.controller.MPCController`), whose compiled
-step, status checks, deadline and fallbacks are unchanged. The command's computation time is
-the plan's and the step's together.
+step, status checks, deadline and fallbacks are unchanged.
+
+A plan's backward recursion does not depend on the measured state, so it is prepared ahead,
+as the real-time iteration prepares its QP: after each command the controller advances the
+recursion of the next stage's plan by :attr:`EcoMPCController.preparation_slice` stages,
+enough to finish it within the fewest samples a stage can take inside the band. On entering
+the stage only the forward pass from the measured speed and gear remains; a plan whose
+recursion was not ready (the first of a run, after a change of set speed, or a stage crossed
+faster than the band allows) is completed at once and counted
+(:attr:`EcoMPCController.unprepared_plans`), and where the set speed is out of reach at the end of
+the look-ahead the plan's recursion to a free end is computed at once. The command's
+computation time is everything done at its sample: the forward pass, the step and the
+preparation.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import replace
 
@@ -20,6 +32,7 @@ from speedmpc.models.dynamics import VehicleModel
 from speedmpc.mpc.controllers.base import Command, Controller, Observation
 from speedmpc.mpc.controllers.nmpc.controller import MPCController, MPCSettings
 from speedmpc.mpc.controllers.pi.controller import PISettings
+from speedmpc.mpc.eco.optimum import BackwardRecursion
 from speedmpc.mpc.eco.planner import EcoPlanner, EcoSettings
 from speedmpc.scenarios.routes import Route
 
@@ -66,27 +79,39 @@ class EcoMPCController(Controller):
         self.planner = EcoPlanner(model, road, eco, payload)
         for set_speed in set_speeds:
             self.planner.prepare(set_speed)
-        self.last_plan: tuple[np.ndarray, np.ndarray] | None = None
-        self._planned: tuple[int, float] | None = None
-        self.plan_times: list[float] = []
-        """Wall time [s] spent planning at each step of the run (0 where it kept its plan); the
-        commands' ``solve_time`` includes it."""
+        fastest = (1.0 + eco.band[1]) * max(set_speeds, default=0.0)
+        samples = math.floor(eco.distance_step / (fastest * settings.sample_time)) if fastest > 0 else 1
+        self.preparation_slice = math.ceil(self.planner.window / max(samples, 1))
+        """Stages of the next plan's recursion advanced after each command."""
+        self.reset()
 
     def reset(self) -> None:
         self.tracking.reset()
-        self.last_plan, self._planned = None, None
-        self.plan_times = []
+        self.last_plan: tuple[np.ndarray, np.ndarray] | None = None
+        self._planned: tuple[int, float] | None = None
+        self._prepared: tuple[tuple[int, float], BackwardRecursion] | None = None
+        self.plan_times: list[float] = []
+        """Wall time [s] spent planning at each step of the run, preparing included (0 where it did
+        neither); the commands' ``solve_time`` includes it."""
+        self.feedback_times: list[float] = []
+        """Wall time [s] from the observation to the command at each step (the forward pass and the step)."""
+        self.unprepared_plans = 0
+        """Plans computed at once because their recursion was not ready."""
 
     def step(self, observation: Observation) -> Command:
         start = time.perf_counter()
         set_speed = float(observation.preview.speed_ref[0])
         position, speed = float(observation.state[0]), observation.speed
-        key = (self.planner.stage_index(position), set_speed)
+        stage = self.planner.stage_index(position)
+        key = (stage, set_speed)
         planning = 0.0
         if key != self._planned:
-            self.last_plan, self._planned = self.planner.plan(position, speed, set_speed, observation.gear), key
+            prepared = self._prepared[1] if self._prepared and self._prepared[0] == key else None
+            if prepared is None or not prepared.done:
+                self.unprepared_plans += 1
+            self.last_plan = self.planner.plan(position, speed, set_speed, observation.gear, prepared)
+            self._planned = key
             planning = time.perf_counter() - start
-        self.plan_times.append(planning)
         positions, speeds = self.last_plan
         reference = np.empty(self.horizon + 1)
         reference[0] = speed
@@ -96,4 +121,11 @@ class EcoMPCController(Controller):
             reference[k] = np.interp(s, positions, speeds)
         preview = replace(observation.preview, speed_ref=reference)
         command = self.tracking.step(replace(observation, preview=preview))
+        self.feedback_times.append(time.perf_counter() - start)
+        preparing = time.perf_counter()
+        following = (stage + 1, set_speed)
+        if self._prepared is None or self._prepared[0] != following:
+            self._prepared = (following, self.planner.recursion(stage + 1, set_speed))
+        self._prepared[1].advance(self.preparation_slice)
+        self.plan_times.append(planning + time.perf_counter() - preparing)
         return replace(command, solve_time=time.perf_counter() - start)

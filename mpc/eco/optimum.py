@@ -511,77 +511,87 @@ def _solve(stages: _Stages, weight: float, start: int, end: int) -> np.ndarray |
     return best_path(stages.fuel, weight * stages.time, start, terminal)
 
 
-def best_path(fuel, step_cost: np.ndarray, start: int, terminal: np.ndarray) -> np.ndarray | None:
-    """Grid-speed indices at the stage ends minimising ``Σ_k (fuel[k] + step_cost)`` plus ``terminal`` at the end.
+class BackwardRecursion:
+    """The backward recursion of ``Σ_k (fuel[k] + step_cost)`` plus a terminal cost, a few stages at a time.
+
+    Computed from the last stage back (:meth:`advance`); once :attr:`done`, :meth:`path` gives the
+    cheapest path from any start. Splitting :meth:`advance` over several calls gives the same
+    numbers as one call.
 
     Parameters
     ----------
-    fuel : sequence of numpy.ndarray
-        Each stage's transition fuel ``(n, n)`` (``inf`` where impossible).
+    stages : sequence
+        Each stage's transition fuel ``(n, n)`` (``inf`` where impossible), or with the gear a state
+        that follows the shift schedule, its ``(fuel, next_gear)`` ``(G, n, n)``
+        (:meth:`StageCosts.following`).
     step_cost : numpy.ndarray
         The cost ``(n, n)`` added to every stage's transitions (e.g. ``λ · time``).
-    start : int
-        Grid index of the first speed.
     terminal : numpy.ndarray
-        Cost ``(n,)`` of each last speed (``inf`` where not allowed).
-
-    Returns
-    -------
-    numpy.ndarray or None
-        ``len(fuel) + 1`` grid indices; ``None`` if every path from ``start`` costs ``inf``.
+        Cost ``(n,)`` of each last speed (``inf`` where not allowed), alike in every gear.
+    following : bool
+        Whether the stages are ``(fuel, next_gear)`` pairs.
     """
-    count, n = len(fuel), len(terminal)
-    cost_to_go = terminal
-    policy = np.zeros((count, n), dtype=np.int32)
-    for k in range(count - 1, -1, -1):
-        total = fuel[k] + step_cost + cost_to_go[None, :]
-        policy[k] = np.argmin(total, axis=1)
-        cost_to_go = total[np.arange(n), policy[k]]
-    if not np.isfinite(cost_to_go[start]):
-        return None
-    path = np.empty(count + 1, dtype=np.int32)
-    path[0] = start
-    for k in range(count):
-        path[k + 1] = policy[k, path[k]]
-    return path
+
+    def __init__(self, stages, step_cost: np.ndarray, terminal: np.ndarray, following: bool = False):
+        self.stages, self.step_cost, self.following = stages, step_cost, following
+        self.remaining = len(stages)
+        gears = stages[0][0].shape[0] if following else None
+        self.cost_to_go = np.broadcast_to(terminal, (gears, len(terminal))) if following else terminal
+        self._policy: list[np.ndarray] = []
+
+    @property
+    def done(self) -> bool:
+        """Whether every stage is in."""
+        return self.remaining == 0
+
+    def advance(self, count: int | None = None) -> None:
+        """Take ``count`` more stages in (all that remain if ``None``)."""
+        steps = self.remaining if count is None else min(count, self.remaining)
+        for _ in range(steps):
+            self.remaining -= 1
+            stage = self.stages[self.remaining]
+            if self.following:
+                fuel, next_gear = stage
+                ends = np.arange(fuel.shape[2])[None, None, :]
+                total = fuel + self.step_cost[None] + self.cost_to_go[next_gear, ends]
+                choice = np.argmin(total, axis=2)
+                self.cost_to_go = np.take_along_axis(total, choice[..., None], axis=2)[..., 0]
+            else:
+                total = stage + self.step_cost + self.cost_to_go[None, :]
+                choice = np.argmin(total, axis=1)
+                self.cost_to_go = total[np.arange(len(choice)), choice]
+            self._policy.append(choice)
+
+    def path(self, start: int, gear: int = 0) -> np.ndarray | None:
+        """Grid-speed indices at the stage ends of the cheapest path from grid speed ``start`` (and, following
+        the schedule, from ``gear``, 0-based); ``None`` if every such path costs ``inf``.
+
+        Raises
+        ------
+        RuntimeError
+            If the recursion is not :attr:`done`.
+        """
+        if not self.done:
+            raise RuntimeError(f"BackwardRecursion.path: {self.remaining} stages not yet advanced")
+        if not np.isfinite(self.cost_to_go[gear, start] if self.following else self.cost_to_go[start]):
+            return None
+        path = np.empty(len(self.stages) + 1, dtype=np.int32)
+        path[0] = start
+        for k, choice in enumerate(reversed(self._policy)):
+            if self.following:
+                path[k + 1] = choice[gear, path[k]]
+                gear = self.stages[k][1][gear, path[k], path[k + 1]]
+            else:
+                path[k + 1] = choice[path[k]]
+        return path
 
 
-def best_following_path(
-    stages, step_cost: np.ndarray, start: int, gear: int, terminal: np.ndarray
-) -> np.ndarray | None:
-    """As :func:`best_path`, the gear a state that follows the shift schedule from ``gear`` (0-based).
-
-    Parameters
-    ----------
-    stages : sequence of tuple
-        Each stage's ``(fuel, next_gear)`` ``(G, n, n)`` (:meth:`StageCosts.following`).
-    step_cost, start, terminal
-        As :func:`best_path`; the terminal cost is alike in every gear.
-    gear : int
-        The gear (0-based) engaged at the start.
-
-    Returns
-    -------
-    numpy.ndarray or None
-        ``len(stages) + 1`` grid indices; ``None`` if every path from ``start`` in ``gear`` costs ``inf``.
-    """
-    gears, n = stages[0][0].shape[:2]
-    ends = np.arange(n)[None, None, :]
-    cost_to_go = np.broadcast_to(terminal, (gears, n))
-    policy = []
-    for fuel, next_gear in reversed(stages):
-        total = fuel + step_cost[None] + cost_to_go[next_gear, ends]
-        choice = np.argmin(total, axis=2)
-        policy.append(choice)
-        cost_to_go = np.take_along_axis(total, choice[..., None], axis=2)[..., 0]
-    if not np.isfinite(cost_to_go[gear, start]):
-        return None
-    path = np.empty(len(stages) + 1, dtype=np.int32)
-    path[0] = start
-    for k, (choice, (_, next_gear)) in enumerate(zip(reversed(policy), stages)):
-        path[k + 1] = choice[gear, path[k]]
-        gear = next_gear[gear, path[k], path[k + 1]]
-    return path
+def best_path(fuel, step_cost: np.ndarray, start: int, terminal: np.ndarray) -> np.ndarray | None:
+    """Grid-speed indices at the stage ends minimising ``Σ_k (fuel[k] + step_cost)`` plus ``terminal`` at the end
+    (:class:`BackwardRecursion` in one go); ``None`` if every path from ``start`` costs ``inf``."""
+    recursion = BackwardRecursion(fuel, step_cost, terminal)
+    recursion.advance()
+    return recursion.path(start)
 
 
 def _trip_time(stages: _Stages, path: np.ndarray) -> float:

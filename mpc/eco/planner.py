@@ -22,7 +22,7 @@ import numpy as np
 
 from speedmpc.models.dynamics import VehicleModel
 from speedmpc.models.errors import SettingError
-from speedmpc.mpc.eco.optimum import GEAR_CHOICES, OptimumSettings, StageCosts, best_following_path, best_path
+from speedmpc.mpc.eco.optimum import GEAR_CHOICES, BackwardRecursion, OptimumSettings, StageCosts
 from speedmpc.scenarios.routes import Route
 
 LEVEL = Route(
@@ -139,38 +139,47 @@ class EcoPlanner:
         """The time weight [kg/s] the plans at ``set_speed`` use."""
         return self._problem(set_speed)[1]
 
-    def plan(self, position: float, speed: float, set_speed: float, gear: int) -> tuple[np.ndarray, np.ndarray]:
+    def recursion(self, first: int, set_speed: float, terminal: str = "set_speed") -> BackwardRecursion:
+        """The plan's backward recursion over the look-ahead from stage ``first``, not yet advanced.
+
+        ``terminal``: ``"set_speed"``, the set speed at the end of the look-ahead; ``"free"``, any speed there.
+        """
+        costs, weight = self._problem(set_speed)
+        n = len(costs.speeds)
+        step_cost = weight * costs.time + self.settings.accel_weight * costs.acceleration**2 * costs.time
+        window = range(first, first + self.window)
+        following = self.settings.gears == "follow"
+        stages = [costs.following(k) if following else costs.stage(k)["fuel"] for k in window]
+        end = int(np.argmin(np.abs(costs.speeds - set_speed)))
+        cost = np.where(np.arange(n) == end, 0.0, np.inf) if terminal == "set_speed" else np.zeros(n)
+        return BackwardRecursion(stages, step_cost, cost, following)
+
+    def plan(
+        self, position: float, speed: float, set_speed: float, gear: int, prepared: BackwardRecursion | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Stage boundaries [m] and planned speeds [m/s] over the look-ahead, from the stage the vehicle is in.
 
         The plan starts at the start of the current stage with the measured speed (the grid speed
         nearest it) and, with ``gears = "follow"``, the engaged ``gear`` (1-based), so that its speed over
         the current stage is already the planned one; the first speed returned is the measured one.
+        ``prepared``: this stage's :meth:`recursion` to the set speed, advanced beforehand (what remains of
+        it is advanced now).
         """
-        costs, weight = self._problem(set_speed)
-        step, n = costs.step, len(costs.speeds)
+        costs, _ = self._problem(set_speed)
         first = self.stage_index(position)
         start = int(np.argmin(np.abs(costs.speeds - speed)))
-        end = int(np.argmin(np.abs(costs.speeds - set_speed)))
-        step_cost = weight * costs.time + self.settings.accel_weight * costs.acceleration**2 * costs.time
-        window = range(first, first + self.window)
-        if self.settings.gears == "follow":
-            stages = [costs.following(k) for k in window]
-            engaged = int(gear) - 1
-
-            def solve(terminal):
-                return best_following_path(stages, step_cost, start, engaged, terminal)
-        else:
-            fuel = [costs.stage(k)["fuel"] for k in window]
-
-            def solve(terminal):
-                return best_path(fuel, step_cost, start, terminal)
-
-        path = solve(np.where(np.arange(n) == end, 0.0, np.inf))
-        if path is None:  # the set speed cannot be reached at the end of the look-ahead: free there
-            path = solve(np.zeros(n))
+        engaged = int(gear) - 1 if self.settings.gears == "follow" else 0
+        path = None
+        for terminal in ("set_speed", "free"):  # free there if the set speed cannot be reached
+            recursion = prepared if prepared is not None and terminal == "set_speed" else None
+            recursion = recursion or self.recursion(first, set_speed, terminal)
+            recursion.advance()
+            path = recursion.path(start, engaged)
+            if path is not None:
+                break
         if path is None:  # no transition from the measured speed at all: hold it
             path = np.full(self.window + 1, start, dtype=np.int32)
-        positions = step * np.arange(first, first + self.window + 1)
+        positions = costs.step * np.arange(first, first + self.window + 1)
         return positions, np.concatenate([[speed], costs.speeds[path[1:]]])
 
 

@@ -24,6 +24,7 @@ from speedmpc.models.dynamics import VehicleModel, build_vehicle
 from speedmpc.models.errors import SpeedmpcError
 from speedmpc.models.vehicle_file import load_vehicle, with_fuel_model
 from speedmpc.mpc.controllers.registry import REGISTRY
+from speedmpc.mpc.eco.controller import EcoMPCController
 from speedmpc.mpc.eco.optimum import Optimum, OptimumSettings, fuel_optimum
 from speedmpc.mpc.eco.planner import EcoSettings
 from speedmpc.mpc.simulation.closed_loop import RunResult, result_metrics, run_closed_loop
@@ -170,15 +171,15 @@ def drive(case: EcoCase, route: Route, model: VehicleModel, name: str, settings:
     controller = REGISTRY[name].build(scenario, model)
     result = run_closed_loop(model, controller, scenario.case)
     figures = trip_figures(result, route.length, scenario, model)
-    plan_times = getattr(controller, "plan_times", None)
-    if plan_times:
-        planning = 1e3 * np.asarray(plan_times[: len(result.series["t"])])
-        steps = 1e3 * np.asarray(result.series["solve_time"]) - planning
-        figures["plans"] = int(np.count_nonzero(planning))
+    if isinstance(controller, EcoMPCController):
+        samples = len(result.series["t"])
+        planning = 1e3 * np.asarray(controller.plan_times[:samples])
+        feedback = 1e3 * np.asarray(controller.feedback_times[:samples])
+        figures["unprepared_plans"] = controller.unprepared_plans
         figures["plan_time_max_ms"] = float(planning.max())
-        figures["step_time_median_ms"] = float(np.median(steps))
-        figures["step_time_p99_ms"] = float(np.percentile(steps, 99))
-        figures["step_time_max_ms"] = float(steps.max())
+        figures["feedback_median_ms"] = float(np.median(feedback))
+        figures["feedback_p99_ms"] = float(np.percentile(feedback, 99))
+        figures["feedback_max_ms"] = float(feedback.max())
     return Trip(figures, result)
 
 
