@@ -49,6 +49,31 @@ def gearbox_input_speed(params: VehicleParams, speed, gear: int):
     return speed * params.driveline.overall_ratios[gear - 1] / params.tyres.radius
 
 
+def scheduled_shifts(
+    params: VehicleParams, gear: int, speeds, throttles, full_load: Callable[[np.ndarray], np.ndarray] | None = None
+) -> np.ndarray:
+    """The shift the schedule makes from ``gear`` (1-based) at road speeds [m/s] and throttles [-] (arrays
+    alike in shape) once a shift is allowed: ``+1``, ``-1`` or ``0`` each.
+
+    Up above the upshift speed (with ``full_load``, the full-load torque [N·m] at engine speeds [rad/s],
+    only if the next gear passes :class:`Gearbox`'s anti-hunting check), else down below the downshift
+    speed; never past the top gear or below the start gear.
+    """
+    speeds, throttles = np.broadcast_arrays(np.asarray(speeds, dtype=float), np.asarray(throttles, dtype=float))
+    up, down = shift_speeds(params, throttles)
+    engine = gearbox_input_speed(params, speeds, gear)
+    upshift = (engine > up) & (gear < params.n_gears)
+    if full_load is not None and upshift.any():
+        after = gearbox_input_speed(params, speeds, gear + 1)
+        power = throttles * full_load(engine) * engine
+        available = full_load(after) * after
+        with np.errstate(divide="ignore", invalid="ignore"):
+            needed = np.where(available > 0, np.minimum(1.0, UPSHIFT_RESERVE * power / available), 1.0)
+        upshift &= after > shift_speeds(params, needed)[1]
+    downshift = ~upshift & (engine < down) & (gear > params.launch.start_gear)
+    return upshift.astype(int) - downshift.astype(int)
+
+
 def band_speeds(params: VehicleParams, throttle):
     """Road speeds [m/s] that bound each shift band ``k -> k+1``.
 
@@ -237,21 +262,7 @@ class Gearbox:
 
     def _shifts(self, speeds: np.ndarray, throttles: np.ndarray, free: np.ndarray) -> np.ndarray:
         """Which of the steps :meth:`update` would shift at, where ``free`` allows a shift (vectorised)."""
-        p = self.params
-        up, down = shift_speeds(p, throttles)
-        engine = gearbox_input_speed(p, speeds, self.gear)
-        upshift = free & (engine > up) & (self.gear < p.n_gears)
-        if self.full_load is not None and upshift.any():
-            candidates = np.nonzero(upshift)[0]
-            speed, engine_now = speeds[candidates], engine[candidates]
-            after = gearbox_input_speed(p, speed, self.gear + 1)
-            power = throttles[candidates] * self.full_load(engine_now) * engine_now
-            available = self.full_load(after) * after
-            with np.errstate(divide="ignore", invalid="ignore"):
-                needed = np.where(available > 0, np.minimum(1.0, UPSHIFT_RESERVE * power / available), 1.0)
-            upshift[candidates] = after > shift_speeds(p, needed)[1]
-        downshift = free & ~upshift & (engine < down) & (self.gear > p.launch.start_gear)
-        return upshift | downshift
+        return free & (scheduled_shifts(self.params, self.gear, speeds, throttles, self.full_load) != 0)
 
     def _next_gear_holds(self, speed: float, throttle: float, engine: float) -> bool:
         if self.full_load is None:

@@ -242,7 +242,7 @@ def test_the_following_gear_shifts_as_the_plant_s_gearbox_does():
     checked = set()
     for g, load in ends.items():
         for i, j in zip(*np.nonzero(np.isfinite(fuel[g]))):
-            gearbox = Gearbox(p, gear=g + 1)  # long in its gear, no shift under way
+            gearbox = Gearbox(p, gear=g + 1, full_load=car.full_load_torque)  # long in its gear, no shift under way
             gearbox.update(costs.speeds[j], load[i, j], 0.1)
             assert next_gear[g, i, j] == gearbox.gear - 1
             checked.add(gearbox.gear - g - 1)

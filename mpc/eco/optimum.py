@@ -34,7 +34,7 @@ from speedmpc.models.compiled import NumpyCall, compile_functions
 from speedmpc.models.constants import GRAVITY
 from speedmpc.models.dynamics import VehicleModel
 from speedmpc.models.errors import SettingError
-from speedmpc.models.gears import shift_speeds
+from speedmpc.models.gears import scheduled_shifts, shift_speeds
 from speedmpc.scenarios.routes import Route
 
 BRAKE_PROBE = 0.1
@@ -274,6 +274,7 @@ class StageCosts:
     def __init__(self, model: VehicleModel, route: Route, settings: OptimumSettings, step: float | None = None):
         p = model.params
         self.params, self.route, self.settings = p, route, settings
+        self._full_load = model.full_load_torque
         self.step = float(settings.distance_step if step is None else step)
         self.speeds = speeds = _speed_grid(settings)
         n = len(speeds)
@@ -322,8 +323,9 @@ class StageCosts:
         next_gear : numpy.ndarray
             ``(G, n, n)``: the gear (0-based) of the next stage: one up where the engine speed at the stage's
             end lies above the schedule's upshift speed at the throttle there, one down where it lies below
-            the downshift speed, else the same. Not modelled: the gearbox's anti-hunting check, its minimum
-            time in gear and the shift's torque interruption.
+            the downshift speed, else the same, with the gearbox's anti-hunting check
+            (:func:`speedmpc.models.gears.scheduled_shifts`). Not modelled: its minimum time in gear and
+            the shift's torque interruption.
         """
         if k not in self._following:
             p, n = self.params, len(self.speeds)
@@ -332,10 +334,8 @@ class StageCosts:
             next_gear = np.broadcast_to(gears[:, None, None], fuel.shape).astype(np.int8)
             for g, costs in self._per_gear(k, restrict=False):
                 fuel[g] = costs["fuel"]
-                engine = self._ratios[g] * self.speeds[None, :] / p.tyres.radius
-                up, down = shift_speeds(p, costs["load"][..., 2])
-                shifted = np.where((engine > up) & (g + 1 < p.n_gears), g + 1, g)
-                next_gear[g] = np.where((engine < down) & (g + 1 > p.launch.start_gear), g - 1, shifted)
+                shift = scheduled_shifts(p, g + 1, self.speeds[None, :], costs["load"][..., 2], self._full_load)
+                next_gear[g] = g + shift
             self._following[k] = (fuel, next_gear)
         return self._following[k]
 
