@@ -123,9 +123,9 @@ class EcoMPCController(Controller):
         command = self.tracking.step(replace(observation, preview=preview))
         self.feedback_times.append(time.perf_counter() - start)
         preparing = time.perf_counter()
-        following = (stage + 1, set_speed)
-        if self._prepared is None or self._prepared[0] != following:
-            self._prepared = (following, self.planner.recursion(stage + 1, set_speed))
+        upcoming = (stage + 1, set_speed)
+        if self._prepared is None or self._prepared[0] != upcoming:
+            self._prepared = (upcoming, self.planner.recursion(stage + 1, set_speed))
         self._prepared[1].advance(self.preparation_slice)
         self.plan_times.append(planning + time.perf_counter() - preparing)
         return replace(command, solve_time=time.perf_counter() - start)
