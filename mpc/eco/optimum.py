@@ -177,7 +177,8 @@ class Optimum:
 
 
 def fuel_optimum(model: VehicleModel, route: Route, settings: OptimumSettings) -> Optimum:
-    """The fuel-optimal profile over ``route`` no slower than the trip-time target.
+    """The fuel-optimal profile over ``route`` no slower than the trip-time target
+    (:meth:`RouteOptimum.solve` of ``settings.trip_time``).
 
     Parameters
     ----------
@@ -195,41 +196,68 @@ def fuel_optimum(model: VehicleModel, route: Route, settings: OptimumSettings) -
         If no profile inside the band and the limits drives the route (the band is too narrow for
         the vehicle's climbing power, say) or none reaches the trip-time target.
     """
-    stages = _stage_costs(model, route, settings)
-    target = settings.trip_time if settings.trip_time is not None else route.length / settings.set_speed
-    start = end = _grid_index(stages.speeds, settings.set_speed)
-    slowest = _solve(stages, 0.0, start, end)
-    if slowest is None:
-        raise SettingError(
-            "fuel_optimum",
-            "band",
-            settings.band,
-            f"no speed profile inside the band drives route '{route.name}' (the vehicle cannot hold the band's "
-            "lowest speed on a climb, or a limit lies below the band); widen the band",
-        )
-    if _trip_time(stages, slowest) <= target * (1 + TIME_TOLERANCE):
-        return _optimum(model, stages, slowest, 0.0, target, settings)
-    low, high = 0.0, 1e-4
-    fastest = _solve(stages, high, start, end)
-    while _trip_time(stages, fastest) > target * (1 + TIME_TOLERANCE):
-        if high > 1e6:
+    return RouteOptimum(model, route, settings).solve(settings.trip_time)
+
+
+class RouteOptimum:
+    """The optimum of one route, vehicle, band and grid for any trip time: the stages computed once.
+
+    Parameters
+    ----------
+    model : VehicleModel
+    route : Route
+    settings : OptimumSettings
+        Its ``trip_time`` is not used: :meth:`solve` takes one.
+    """
+
+    def __init__(self, model: VehicleModel, route: Route, settings: OptimumSettings):
+        self.model, self.route, self.settings = model, route, settings
+        self._stages = _stage_costs(model, route, settings)
+
+    def solve(self, trip_time: float | None) -> Optimum:
+        """The fuel-optimal profile no slower than ``trip_time`` [s] (``None``: the route's length at the set speed).
+
+        Raises
+        ------
+        SettingError
+            As :func:`fuel_optimum`.
+        """
+        model, route, stages = self.model, self.route, self._stages
+        settings = replace(self.settings, trip_time=trip_time)
+        target = settings.trip_time if settings.trip_time is not None else route.length / settings.set_speed
+        start = end = _grid_index(stages.speeds, settings.set_speed)
+        slowest = _solve(stages, 0.0, start, end)
+        if slowest is None:
             raise SettingError(
                 "fuel_optimum",
-                "trip_time",
-                target,
-                f"no profile inside the band drives route '{route.name}' this fast "
-                f"(fastest {_trip_time(stages, fastest):.1f} s)",
+                "band",
+                settings.band,
+                f"no speed profile inside the band drives route '{route.name}' (the vehicle cannot hold the band's "
+                "lowest speed on a climb, or a limit lies below the band); widen the band",
             )
-        low, high = high, 4.0 * high
+        if _trip_time(stages, slowest) <= target * (1 + TIME_TOLERANCE):
+            return _optimum(model, stages, slowest, 0.0, target, settings)
+        low, high = 0.0, 1e-4
         fastest = _solve(stages, high, start, end)
-    for _ in range(BISECTION_STEPS):
-        middle = 0.5 * (low + high)
-        path = _solve(stages, middle, start, end)
-        if _trip_time(stages, path) <= target * (1 + TIME_TOLERANCE):
-            high, fastest = middle, path
-        else:
-            low = middle
-    return _optimum(model, stages, fastest, high, target, settings)
+        while _trip_time(stages, fastest) > target * (1 + TIME_TOLERANCE):
+            if high > 1e6:
+                raise SettingError(
+                    "fuel_optimum",
+                    "trip_time",
+                    target,
+                    f"no profile inside the band drives route '{route.name}' this fast "
+                    f"(fastest {_trip_time(stages, fastest):.1f} s)",
+                )
+            low, high = high, 4.0 * high
+            fastest = _solve(stages, high, start, end)
+        for _ in range(BISECTION_STEPS):
+            middle = 0.5 * (low + high)
+            path = _solve(stages, middle, start, end)
+            if _trip_time(stages, path) <= target * (1 + TIME_TOLERANCE):
+                high, fastest = middle, path
+            else:
+                low = middle
+        return _optimum(model, stages, fastest, high, target, settings)
 
 
 def _grid_index(speeds: np.ndarray, speed: float) -> int:

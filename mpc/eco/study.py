@@ -5,8 +5,9 @@ loops drive the route from its start at the set speed: the PI and the tracking M
 set speed, the eco MPC (:mod:`speedmpc.mpc.eco.controller`) plans over the road ahead. A run is
 measured up to the route's end (:func:`trip_figures`). The eco MPC's time weight is tuned
 (:func:`tune_time_weight`, a secant search in ``log λ``) until its trip time is within
-:data:`TRIP_TIME_TOLERANCE` below the PI's; the optimum (:func:`speedmpc.mpc.eco.optimum.fuel_optimum`)
-is solved for the PI's trip time and for the eco MPC's. A sweep of time weights around the
+:data:`TRIP_TIME_TOLERANCE` below the PI's; the optimum (:class:`speedmpc.mpc.eco.optimum.RouteOptimum`,
+its stages computed once per case) is solved for the PI's trip time and for the eco MPC's. A sweep of
+time weights around the
 tuned one gives the eco MPC's fuel against trip time, next to the optimum's at the same trip
 times (the Pareto front).
 """
@@ -25,7 +26,7 @@ from speedmpc.models.errors import SpeedmpcError
 from speedmpc.models.vehicle_file import load_vehicle, with_fuel_model
 from speedmpc.mpc.controllers.registry import REGISTRY
 from speedmpc.mpc.eco.controller import EcoMPCController
-from speedmpc.mpc.eco.optimum import Optimum, OptimumSettings, fuel_optimum
+from speedmpc.mpc.eco.optimum import Optimum, OptimumSettings, RouteOptimum
 from speedmpc.mpc.eco.planner import EcoSettings
 from speedmpc.mpc.simulation.closed_loop import RunResult, result_metrics, run_closed_loop
 from speedmpc.mpc.simulation.metrics import COMFORT_TOLERANCE
@@ -276,7 +277,8 @@ def run_case(
     say(f"  MPC: {mpc.figures['fuel_l_per_100km']:.3f} l/100 km, trip {mpc.figures['trip_time_s']:.1f} s")
     target = pi.figures["trip_time_s"]
     base = OptimumSettings(case.set_speed, EcoSettings().band, target, payload=case.payload)
-    dp = fuel_optimum(model, route, base)
+    optimum = RouteOptimum(model, route, base)
+    dp = optimum.solve(target)
     say(f"  optimum at the PI's trip time: {dp.fuel_l_per_100km:.3f} l/100 km, weight {dp.time_weight:.5f} kg/s")
 
     def eco_run(weight: float) -> Trip:
@@ -284,7 +286,7 @@ def run_case(
 
     weight, eco, tuning = tune_time_weight(eco_run, target, dp.time_weight, say)
     eco_time = eco.figures["trip_time_s"]
-    at_eco = fuel_optimum(model, route, OptimumSettings(case.set_speed, base.band, eco_time, payload=case.payload))
+    at_eco = optimum.solve(eco_time)
     comfort = case_scenario(case, route, {"pi": {}}, fuel_model).case.comfort
     summary = {
         "route": case.route,
@@ -310,7 +312,7 @@ def run_case(
         "tuning": tuning,
     }
     if pareto:
-        summary["pareto"] = _pareto(case, route, model, weight, tuning, eco_run, say)
+        summary["pareto"] = _pareto(optimum, weight, tuning, eco_run, say)
     return {
         "summary": summary,
         "runs": {"pi": pi.result, "mpc": mpc.result, "eco": eco.result},
@@ -319,7 +321,7 @@ def run_case(
     }
 
 
-def _pareto(case, route, model, weight, tuning, eco_run, say) -> list[dict]:
+def _pareto(optimum: RouteOptimum, weight, tuning, eco_run, say) -> list[dict]:
     """Eco runs over :data:`PARETO_FACTORS` (and the tuning's), each with the optimum at its trip time."""
     points = {round(entry["time_weight_kg_per_s"], 12): entry for entry in tuning}
     for factor in PARETO_FACTORS:
@@ -333,10 +335,8 @@ def _pareto(case, route, model, weight, tuning, eco_run, say) -> list[dict]:
         }
     out = []
     for entry in sorted(points.values(), key=lambda e: e["trip_time_s"]):
-        settings = OptimumSettings(case.set_speed, EcoSettings().band, entry["trip_time_s"], payload=case.payload)
         try:
-            optimum = fuel_optimum(model, route, settings)
-            dp_fuel = optimum.fuel_l_per_100km
+            dp_fuel = optimum.solve(entry["trip_time_s"]).fuel_l_per_100km
         except ValueError:  # a trip time faster than any profile inside the band
             dp_fuel = math.nan
         out.append({**entry, "dp_fuel_l_per_100km": dp_fuel})
